@@ -1,0 +1,53 @@
+"""Options of the warehouse simulator, with the defaults of SPEC §1–§7."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from agvmarl.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class WarehouseConfig:
+    """Everything that changes what the warehouse does (the layout is passed separately).
+
+    ``n_agents`` and ``station_capacity`` default to ``None``: the number of ``C`` cells and
+    ⌈AGVs / stations⌉ of the layout.
+    """
+
+    n_agents: int | None = None
+    station_capacity: int | None = None
+    pick_steps: int = 3
+    max_steps: int = 500
+    agent_order: Literal["random", "fixed"] = "random"
+    idle: Literal["stay", "return"] = "stay"
+    distance: Literal["manhattan", "shortest"] = "manhattan"
+    state: Literal["visits", "rich"] = "visits"
+    state_size: int = 20
+    view_size: int = 9
+
+    def validate(self) -> None:
+        if self.n_agents is not None and self.n_agents < 1:
+            raise ConfigError(f"n_agents must be >= 1, got {self.n_agents}")
+        if self.station_capacity is not None and self.station_capacity < 1:
+            raise ConfigError(f"station_capacity must be >= 1, got {self.station_capacity}")
+        if self.pick_steps < 0:
+            raise ConfigError(f"pick_steps must be >= 0, got {self.pick_steps}")
+        if self.max_steps < 1:
+            raise ConfigError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.state_size < 1:
+            raise ConfigError(f"state_size must be >= 1, got {self.state_size}")
+        if self.view_size < 1 or self.view_size % 2 == 0:
+            raise ConfigError(f"view_size must be a positive odd number, got {self.view_size}")
+        for key, value, allowed in (
+            ("agent_order", self.agent_order, ("random", "fixed")),
+            ("idle", self.idle, ("stay", "return")),
+            ("distance", self.distance, ("manhattan", "shortest")),
+            ("state", self.state, ("visits", "rich")),
+        ):
+            if value not in allowed:
+                raise ConfigError(f"{key} must be one of {', '.join(allowed)}; got {value!r}")
+
+    def __post_init__(self) -> None:
+        self.validate()

@@ -1,0 +1,272 @@
+"""Warehouse layouts: the text format of SPEC §1, validation, built-ins and a generator.
+
+A layout is a grid of characters::
+
+    .  aisle                 #  wall / obstacle
+    s  storage with a shelf  o  storage, empty at reset
+    C  charging station      E  picking-station entrance (PSE)
+    P  picking station (the worker's desk)
+
+Cells are addressed by flat index ``row * cols + col`` everywhere in the simulator.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from agvmarl.errors import LayoutError
+
+AISLE, WALL, SHELF, EMPTY_STORAGE, CHARGER, PSE, PICKER = range(7)
+CHAR_TO_CODE = {".": AISLE, "#": WALL, "s": SHELF, "o": EMPTY_STORAGE, "C": CHARGER, "E": PSE,
+                "P": PICKER}
+CODE_TO_CHAR = {v: k for k, v in CHAR_TO_CODE.items()}
+BUILTIN_LAYOUTS = ("small", "large")
+
+# Heading/direction codes and their (d_row, d_col): N, E, S, W.
+DIRECTIONS = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """A validated warehouse layout.
+
+    Attributes:
+        name: file name or built-in name, used in messages.
+        codes: ``(rows, cols)`` uint8 cell codes (``AISLE`` … ``PICKER``).
+        storage_cells: ``(K,)`` flat indices of all storage cells (``s`` and ``o``).
+        shelf_cells: ``(S,)`` flat indices of the storage cells holding a shelf at reset.
+        charger_cells: ``(C,)`` flat indices of the charging cells.
+        pse_cells: ``(E,)`` flat indices of the picking-station entrances.
+        pse_station: ``(E,)`` station index of each entrance.
+        n_stations: number of picking stations (``P`` cells).
+    """
+
+    name: str
+    codes: np.ndarray
+    storage_cells: np.ndarray = field(repr=False)
+    shelf_cells: np.ndarray = field(repr=False)
+    charger_cells: np.ndarray = field(repr=False)
+    pse_cells: np.ndarray = field(repr=False)
+    pse_station: np.ndarray = field(repr=False)
+    n_stations: int = 0
+
+    @property
+    def rows(self) -> int:
+        return int(self.codes.shape[0])
+
+    @property
+    def cols(self) -> int:
+        return int(self.codes.shape[1])
+
+    @property
+    def n_cells(self) -> int:
+        return self.rows * self.cols
+
+    @property
+    def n_chargers(self) -> int:
+        return int(self.charger_cells.size)
+
+    @property
+    def passable_unloaded(self) -> np.ndarray:
+        """``(rows*cols,)`` bool: cells an unloaded AGV may stand on (all but ``#`` and ``P``)."""
+        flat = self.codes.ravel()
+        return (flat != WALL) & (flat != PICKER)
+
+    @property
+    def is_storage(self) -> np.ndarray:
+        """``(rows*cols,)`` bool: storage cells (``s`` or ``o``)."""
+        flat = self.codes.ravel()
+        return (flat == SHELF) | (flat == EMPTY_STORAGE)
+
+    def to_text(self) -> str:
+        return "\n".join("".join(CODE_TO_CHAR[int(c)] for c in row) for row in self.codes) + "\n"
+
+    def cell(self, row: int, col: int) -> int:
+        """Flat index of (row, col), 0-based."""
+        return row * self.cols + col
+
+    def rc(self, cell: int | np.ndarray) -> tuple:
+        """(row, col) of a flat index (or of an array of them)."""
+        return divmod(cell, self.cols)
+
+
+def parse_layout(text: str, name: str = "<string>") -> Layout:
+    """Parse and validate layout text; raises :class:`LayoutError` naming file, row and column."""
+    lines = [line.rstrip("\r") for line in text.splitlines()]
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if not lines:
+        raise LayoutError(name, "layout is empty")
+    width = len(lines[0])
+    if width == 0:
+        raise LayoutError(name, "first row is empty", row=1)
+    for r, line in enumerate(lines):
+        if len(line) != width:
+            raise LayoutError(
+                name, f"row has {len(line)} cells, expected {width} like row 1 (ragged rows)",
+                row=r + 1, col=min(len(line), width) + 1)
+        for c, ch in enumerate(line):
+            if ch not in CHAR_TO_CODE:
+                raise LayoutError(name, f"unknown character {ch!r} (allowed: .#soCEP)",
+                                  row=r + 1, col=c + 1)
+    codes = np.array([[CHAR_TO_CODE[ch] for ch in line] for line in lines], dtype=np.uint8)
+    return _validate(codes, name)
+
+
+def _neighbours(r: int, c: int, rows: int, cols: int):
+    for dr, dc in DIRECTIONS:
+        rr, cc = r + int(dr), c + int(dc)
+        if 0 <= rr < rows and 0 <= cc < cols:
+            yield rr, cc
+
+
+def _validate(codes: np.ndarray, name: str) -> Layout:
+    rows, cols = codes.shape
+    # Stations: every E touches exactly one P, every P at least one E.
+    pickers = [tuple(p) for p in np.argwhere(codes == PICKER)]
+    station_of = {p: i for i, p in enumerate(pickers)}
+    pse_cells, pse_station = [], []
+    for r, c in np.argwhere(codes == PSE):
+        touching = [(rr, cc) for rr, cc in _neighbours(r, c, rows, cols) if codes[rr, cc] == PICKER]
+        if len(touching) != 1:
+            raise LayoutError(
+                name, f"picking-station entrance 'E' touches {len(touching)} 'P' cells, "
+                "expected exactly 1", row=int(r) + 1, col=int(c) + 1)
+        pse_cells.append(r * cols + c)
+        pse_station.append(station_of[touching[0]])
+    for i, (r, c) in enumerate(pickers):
+        if i not in pse_station:
+            raise LayoutError(name, "picking station 'P' has no entrance 'E' next to it",
+                              row=int(r) + 1, col=int(c) + 1)
+    if not pickers:
+        raise LayoutError(name, "layout has no picking station ('P' with an 'E')")
+    chargers = np.flatnonzero(codes.ravel() == CHARGER)
+    if chargers.size == 0:
+        raise LayoutError(name, "layout has no charging cell 'C' (AGVs start there)")
+    flat = codes.ravel()
+    shelves = np.flatnonzero(flat == SHELF)
+    storage = np.flatnonzero((flat == SHELF) | (flat == EMPTY_STORAGE))
+    if shelves.size == 0:
+        raise LayoutError(name, "layout has no shelf 's' to fetch")
+    if storage.size == shelves.size:
+        raise LayoutError(name, "layout has no empty storage cell 'o' to return shelves to")
+    # Reachability of every passable cell from the charging cells (unloaded AGV).
+    passable = (codes != WALL) & (codes != PICKER)
+    seen = np.zeros_like(passable)
+    queue = deque()
+    for cell in chargers:
+        r, c = divmod(int(cell), cols)
+        seen[r, c] = True
+        queue.append((r, c))
+    while queue:
+        r, c = queue.popleft()
+        for rr, cc in _neighbours(r, c, rows, cols):
+            if passable[rr, cc] and not seen[rr, cc]:
+                seen[rr, cc] = True
+                queue.append((rr, cc))
+    unreachable = np.argwhere(passable & ~seen)
+    if unreachable.size:
+        r, c = unreachable[0]
+        raise LayoutError(name, f"cell {CODE_TO_CHAR[int(codes[r, c])]!r} cannot be reached from "
+                          "the charging cells", row=int(r) + 1, col=int(c) + 1)
+    # A loaded AGV must get from every storage cell to an aisle: not enclosed by shelves only.
+    return Layout(
+        name=name,
+        codes=codes,
+        storage_cells=storage.astype(np.int64),
+        shelf_cells=shelves.astype(np.int64),
+        charger_cells=chargers.astype(np.int64),
+        pse_cells=np.asarray(pse_cells, dtype=np.int64),
+        pse_station=np.asarray(pse_station, dtype=np.int64),
+        n_stations=len(pickers),
+    )
+
+
+def load_layout(spec: str | Path | Layout) -> Layout:
+    """A built-in layout by name (``"small"``, ``"large"``), a layout file, or a Layout as is."""
+    if isinstance(spec, Layout):
+        return spec
+    text_spec = str(spec)
+    if text_spec in BUILTIN_LAYOUTS:
+        text = resources.files("agvmarl.layouts").joinpath(f"{text_spec}.txt").read_text()
+        return parse_layout(text, name=text_spec)
+    path = Path(text_spec)
+    if not path.is_file():
+        raise LayoutError(text_spec, "no such layout: not a built-in "
+                          f"({', '.join(BUILTIN_LAYOUTS)}) and no file of that name")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LayoutError(text_spec, f"cannot read layout file: {exc}") from exc
+    return parse_layout(text, name=text_spec)
+
+
+def generate_layout(
+    block_rows: int = 3,
+    block_cols: int = 3,
+    block_height: int = 2,
+    block_width: int = 2,
+    stations: int = 2,
+    chargers: int = 4,
+    empty_fraction: float = 0.15,
+    seed: int = 0,
+) -> Layout:
+    """A Kiva-style warehouse: a grid of shelf blocks separated by one-cell aisles.
+
+    Charging cells line the top row, picking stations the bottom (``E`` above a ``P`` set in a
+    wall row). ``empty_fraction`` of the storage cells (at least one) start without a shelf,
+    chosen with ``seed``.
+
+    Returns a validated :class:`Layout` of ``(block_rows*(block_height+1)+3) x
+    (block_cols*(block_width+1)+1)`` cells.
+    """
+    for label, value, low in (("block_rows", block_rows, 1), ("block_cols", block_cols, 1),
+                              ("block_height", block_height, 1), ("block_width", block_width, 1),
+                              ("stations", stations, 1), ("chargers", chargers, 1)):
+        if value < low:
+            raise LayoutError("<generated>", f"{label} must be >= {low}, got {value}")
+    if not 0.0 <= empty_fraction < 1.0:
+        raise LayoutError("<generated>", f"empty_fraction must be in [0, 1), got {empty_fraction}")
+    cols = block_cols * (block_width + 1) + 1
+    rows = block_rows * (block_height + 1) + 3  # charger row, blocks+aisles, PSE row, wall row
+    if chargers > cols:
+        raise LayoutError("<generated>", f"{chargers} chargers do not fit in {cols} columns")
+    if 2 * stations > cols:
+        raise LayoutError("<generated>", f"{stations} stations do not fit in {cols} columns")
+    grid = np.full((rows, cols), ".", dtype="<U1")
+    start = (cols - chargers) // 2
+    grid[0, start:start + chargers] = "C"
+    storage = []
+    for br in range(block_rows):
+        for bc in range(block_cols):
+            r0 = 2 + br * (block_height + 1)
+            c0 = 1 + bc * (block_width + 1)
+            for r in range(r0, r0 + block_height):
+                for c in range(c0, c0 + block_width):
+                    if r < rows - 2:
+                        storage.append((r, c))
+    # When the last block row would touch the PSE row, it is cut; keep at least one storage.
+    if not storage:
+        raise LayoutError("<generated>", "parameters leave no room for storage")
+    rng = np.random.default_rng(seed)
+    n_empty = max(1, int(round(empty_fraction * len(storage))))
+    if n_empty >= len(storage):
+        raise LayoutError("<generated>", "parameters leave no shelf in storage")
+    empty = set(rng.choice(len(storage), size=n_empty, replace=False).tolist())
+    for i, (r, c) in enumerate(storage):
+        grid[r, c] = "o" if i in empty else "s"
+    grid[rows - 1, :] = "#"
+    spacing = cols / stations
+    for s in range(stations):
+        c = int(spacing * s + spacing / 2)
+        grid[rows - 2, c] = "E"
+        grid[rows - 1, c] = "P"
+    text = "\n".join("".join(row) for row in grid)
+    name = (f"generated(block_rows={block_rows},block_cols={block_cols},stations={stations},"
+            f"chargers={chargers},seed={seed})")
+    return parse_layout(text, name=name)
