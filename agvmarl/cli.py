@@ -1,0 +1,43 @@
+"""The ``agvmarl`` command. Each layer registers its own subcommands here."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from agvmarl.errors import AgvmarlError
+
+# Modules with a ``register(subparsers)`` function that adds subcommands whose handler is
+# stored as ``func`` in the parsed namespace.
+COMMAND_MODULES = (
+    "agvmarl.sim.cli",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="agvmarl", description="MARL route control of AGVs in fulfillment warehouses.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except AgvmarlError as exc:
+        print(f"agvmarl: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("agvmarl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

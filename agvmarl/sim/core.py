@@ -1,0 +1,804 @@
+"""The batched warehouse: B independent warehouses stepped at once with NumPy (SPEC §2–§7).
+
+Everything is vectorised over environments and agents; the only Python loops are over short,
+fixed things (fixed-point iterations of the sequential mask, stations in an assignment
+round). The single environment is this class with ``num_envs=1``.
+
+Conventions:
+    * cells are flat indices ``row * cols + col``; index ``n_cells`` is a sentinel "off the
+      grid" cell that is never passable, so neighbour lookups need no bounds checks;
+    * headings and move directions are 0..3 = N, E, S, W;
+    * randomness is counter-based: every random draw is a hash of (seed, episode, step,
+      purpose, index), so an environment's trajectory depends only on its own seed and
+      actions, whether it runs alone or in a batch of any size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from agvmarl.config import from_mapping
+from agvmarl.errors import ConfigError, LayoutError
+from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.layout import CHARGER, DIRECTIONS, Layout, load_layout
+
+# AGV status (SPEC §2).
+WAITING, TO_SHELF, TO_PSE, PICKING, TO_STORAGE = range(5)
+STATUS_NAMES = ("WAITING", "TO_SHELF", "TO_PSE", "PICKING", "TO_STORAGE")
+# Actions (SPEC §3).
+STOP, FORWARD, RIGHT, LEFT, BACK = range(5)
+ACTION_NAMES = ("STOP", "FORWARD", "RIGHT", "LEFT", "BACK")
+N_ACTIONS = 5
+HEADING_NAMES = ("N", "E", "S", "W")
+# Direction of each action for each heading; STOP maps to column 4 of the neighbour table,
+# which is the cell itself.
+MOVE_DIR = np.array([[4, h, (h + 1) % 4, (h + 3) % 4, (h + 2) % 4] for h in range(4)])
+
+# Purposes of random draws (one independent stream each).
+_R_CHARGER, _R_HEADING, _R_ORDER, _R_STATION, _R_SHELF, _R_AGENT, _R_STORAGE, _R_RETURN = range(8)
+_U64 = np.uint64
+_GOLDEN = _U64(0x9E3779B97F4A7C15)
+
+
+def _mix64(x: np.ndarray) -> np.ndarray:
+    """SplitMix64 finaliser on a uint64 array (a good 64-bit hash; wraps silently)."""
+    x = (x ^ (x >> _U64(30))) * _U64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> _U64(27))) * _U64(0x94D049BB133111EB)
+    return x ^ (x >> _U64(31))
+
+
+@dataclass
+class StepResult:
+    """What one batched step returns.
+
+    Attributes:
+        rewards: ``(B, N)`` float32 individual rewards (SPEC §6).
+        global_reward: ``(B,)`` float32, the sum over agents.
+        overridden: ``(B, N)`` bool, the action was invalid at its turn and became STOP.
+        terminated: ``(B,)`` bool, always False (the warehouse never ends by itself).
+        truncated: ``(B,)`` bool, the episode reached ``max_steps``.
+    """
+
+    rewards: np.ndarray
+    global_reward: np.ndarray
+    overridden: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+
+
+class WarehouseBatch:
+    """B warehouses of one layout, stepped in lockstep.
+
+    Args:
+        layout: a built-in name, a layout file path or a :class:`Layout`.
+        num_envs: B.
+        config: a :class:`WarehouseConfig`; keyword ``options`` override its fields.
+    """
+
+    def __init__(
+        self,
+        layout: str | Layout = "small",
+        num_envs: int = 1,
+        config: WarehouseConfig | None = None,
+        **options: object,
+    ) -> None:
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
+        base = config or WarehouseConfig()
+        if options:
+            merged = {**{k: getattr(base, k) for k in base.__dataclass_fields__}, **options}
+            base = from_mapping(WarehouseConfig, merged)
+        self.config = base
+        self.layout = load_layout(layout)
+        lay = self.layout
+        self.num_envs = B = num_envs
+        self.n_agents = N = base.n_agents if base.n_agents is not None else lay.n_chargers
+        if N > lay.n_chargers:
+            raise LayoutError(lay.name, f"{N} AGVs need {N} charging cells 'C', the layout has "
+                              f"{lay.n_chargers}")
+        if lay.rows > base.state_size or lay.cols > base.state_size:
+            raise LayoutError(lay.name, f"layout is {lay.rows}x{lay.cols}, larger than the "
+                              f"{base.state_size}x{base.state_size} state grid (set state_size)")
+        self.n_actions = N_ACTIONS
+        self.capacity = (base.station_capacity if base.station_capacity is not None
+                         else -(-N // lay.n_stations))
+        self.obs_shape = (2, base.view_size, base.view_size)
+        n_state_channels = 1 if base.state == "visits" else 5
+        self.state_shape = (n_state_channels, base.state_size, base.state_size)
+        self._build_static()
+        self._build_distance_tables()
+        self._allocate(B, N)
+        self.reset()
+
+    # ------------------------------------------------------------------ static tables
+    def _build_static(self) -> None:
+        lay = self.layout
+        H, W = lay.rows, lay.cols
+        self.n_cells = HW = H * W
+        self.cell_row = np.append(np.arange(HW) // W, -1)
+        self.cell_col = np.append(np.arange(HW) % W, -1)
+        # Neighbour table (HW+1, 5): N, E, S, W, self; off-grid -> sentinel HW.
+        nbr = np.full((HW + 1, 5), HW, dtype=np.int64)
+        r, c = np.divmod(np.arange(HW), W)
+        for d, (dr, dc) in enumerate(DIRECTIONS):
+            rr, cc = r + dr, c + dc
+            ok = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
+            nbr[:HW, d] = np.where(ok, rr * W + cc, HW)
+        nbr[:, 4] = np.arange(HW + 1)
+        self.neighbours = nbr
+        self.passable = np.append(lay.passable_unloaded, False)
+        self.is_storage = np.append(lay.is_storage, False)
+        self.storage_cells = lay.storage_cells
+        self.pse_cells = lay.pse_cells
+        self.station_pses = [lay.pse_cells[lay.pse_station == s] for s in range(lay.n_stations)]
+        self.charger_cells = lay.charger_cells
+        self.is_charger = np.append(lay.codes.ravel() == CHARGER, False)
+        self.norm = float(H + W - 2) if H + W > 2 else 1.0
+        # Padded coordinates for observation windows.
+        v = self.config.view_size
+        self.pad = p = v // 2
+        self.padded_cols = Wp = W + 2 * p
+        self.padded_cells = (H + 2 * p) * Wp
+        self.padded_index = np.append((r + p) * Wp + (c + p), 0)  # sentinel unused
+        on = np.zeros((H + 2 * p, Wp), dtype=bool)
+        on[p:p + H, p:p + W] = True
+        self.padded_on_grid = on.ravel()
+        self.padded_passable = np.zeros(self.padded_cells, dtype=bool)
+        self.padded_passable[self.padded_index[:HW]] = lay.passable_unloaded
+        # Window offsets (4, v*v) in padded flat index; view row 0 is straight ahead.
+        ii, jj = np.meshgrid(np.arange(v), np.arange(v), indexing="ij")
+        fwd, right = (p - ii).ravel(), (jj - p).ravel()
+        offs = np.empty((4, v * v), dtype=np.int64)
+        for h in range(4):
+            f, rt = DIRECTIONS[h], DIRECTIONS[(h + 1) % 4]
+            dr = fwd * f[0] + right * rt[0]
+            dc = fwd * f[1] + right * rt[1]
+            offs[h] = dr * Wp + dc
+        self.window_offsets = offs
+        # Rows of the distance table: targets can be storage cells, PSEs and chargers.
+        target_cells = np.unique(np.concatenate([lay.storage_cells, lay.pse_cells,
+                                                 lay.charger_cells]))
+        self.target_slot = np.full(HW + 1, -1, dtype=np.int64)
+        self.target_slot[target_cells] = np.arange(target_cells.size)
+        self.n_target_slots = target_cells.size
+
+    def _build_distance_tables(self) -> None:
+        T, HW = self.n_target_slots, self.n_cells
+        # Integer BFS distances, per load state (0 unloaded, 1 loaded); -1 = not computed yet.
+        self._bfs = np.full((2, T, HW + 1), -1, dtype=np.int32)
+        self._bfs_ready = np.zeros((2, T), dtype=bool)
+        # Normalised observation distances in padded coordinates. Row 0 is the "no target"
+        # row of zeros; row 1 + slot (+ T when loaded, for "shortest") is a target's row.
+        variants = 2 if self.config.distance == "shortest" else 1
+        self._obs_dist = np.zeros((1 + variants * T, self.padded_cells), dtype=np.float32)
+        self._obs_ready = np.zeros(1 + variants * T, dtype=bool)
+        self._obs_ready[0] = True
+        self._unreachable = np.int32(4 * HW + 4)
+
+    def shortest_distances(self, target_cell: int, loaded: bool) -> np.ndarray:
+        """``(n_cells,)`` int32 breadth-first distance of every cell to ``target_cell``.
+
+        Unloaded AGVs pass every cell but walls and picking stations. Loaded AGVs use the
+        cells outside storage; a storage cell is only a path's first or last cell (shelves
+        move, so the static, always-valid graph is used). Unreachable cells get a large value.
+        """
+        slot = int(self.target_slot[target_cell])
+        if slot < 0:
+            raise ValueError(f"cell {target_cell} is not a storage, PSE or charging cell")
+        li = int(bool(loaded))
+        if not self._bfs_ready[li, slot]:
+            self._bfs[li, slot] = self._compute_bfs(int(target_cell), li)
+            self._bfs_ready[li, slot] = True
+        return self._bfs[li, slot, : self.n_cells]
+
+    def _compute_bfs(self, target: int, loaded: int) -> np.ndarray:
+        HW = self.n_cells
+        through = self.passable.copy()
+        if loaded:
+            through &= ~self.is_storage
+        dist = np.full(HW + 1, self._unreachable, dtype=np.int32)
+        dist[target] = 0
+        frontier = np.array([target])
+        d = 0
+        while frontier.size:
+            d += 1
+            nb = np.unique(self.neighbours[frontier, :4].ravel())
+            nb = nb[through[nb] & (dist[nb] == self._unreachable)]
+            dist[nb] = d
+            frontier = nb
+        if loaded:
+            # Storage cells: one step from their best non-storage neighbour.
+            st = np.flatnonzero(self.is_storage[:HW] & (dist[:HW] == self._unreachable))
+            if st.size:
+                best = dist[self.neighbours[st, :4]].min(axis=1)
+                dist[st] = np.where(best < self._unreachable, best + 1, self._unreachable)
+        dist[HW] = self._unreachable
+        return dist
+
+    def _obs_row(self, target: np.ndarray, loaded: np.ndarray) -> np.ndarray:
+        """Row of the observation-distance table for targets ``(...)`` (-1 = none)."""
+        slot = self.target_slot[target]
+        row = 1 + slot
+        if self.config.distance == "shortest":
+            row = row + loaded.astype(np.int64) * self.n_target_slots
+        row = np.where(target < 0, 0, row)
+        missing = ~self._obs_ready[row]
+        if missing.any():
+            for r in np.unique(row[missing]):
+                self._fill_obs_row(int(r))
+        return row
+
+    def _fill_obs_row(self, row: int) -> None:
+        T = self.n_target_slots
+        slot, loaded = (row - 1) % T, (row - 1) // T
+        target = int(np.flatnonzero(self.target_slot == slot)[0])
+        values = np.ones(self.padded_cells, dtype=np.float32)  # 1.0 off the grid
+        if self.config.distance == "manhattan":
+            tr, tc = divmod(target, self.layout.cols)
+            d = np.abs(self.cell_row[:-1] - tr) + np.abs(self.cell_col[:-1] - tc)
+            values[self.padded_index[:-1]] = d / self.norm
+        else:
+            d = self.shortest_distances(target, bool(loaded)).astype(np.float32)
+            values[self.padded_index[:-1]] = np.where(d >= self._unreachable, 1.0, d / self.norm)
+        self._obs_dist[row] = values
+        self._obs_ready[row] = True
+
+    # ------------------------------------------------------------------ dynamic state
+    def _allocate(self, B: int, N: int) -> None:
+        HW1 = self.n_cells + 1
+        self.pos = np.zeros((B, N), dtype=np.int64)
+        self.heading = np.zeros((B, N), dtype=np.int64)
+        self.status = np.zeros((B, N), dtype=np.int64)
+        self.target = np.full((B, N), -1, dtype=np.int64)
+        self.loaded = np.zeros((B, N), dtype=bool)
+        self.station = np.full((B, N), -1, dtype=np.int64)
+        self.pick_timer = np.zeros((B, N), dtype=np.int64)
+        self.shelf = np.zeros((B, HW1), dtype=bool)  # a shelf rests on this cell
+        self.requested = np.zeros((B, HW1), dtype=bool)  # that shelf is some task's
+        self.reserved = np.zeros((B, HW1), dtype=bool)  # an AGV returns a shelf here
+        self.open_tasks = np.zeros((B, self.layout.n_stations), dtype=np.int64)
+        self.order = np.tile(np.arange(N), (B, 1))
+        self.rank = self.order.copy()
+        self.t = np.zeros(B, dtype=np.int64)
+        self.episode = np.zeros(B, dtype=np.int64)
+        self.seeds = np.zeros(B, dtype=np.uint64)
+        self.visits = np.zeros((B, HW1), dtype=np.int64)
+        self._dist_row = np.zeros((B, N), dtype=np.int64)
+        self._leg_start = np.zeros((B, N), dtype=np.int64)
+        self._leg_optimal = np.zeros((B, N), dtype=np.int64)
+        self._env_offset = (np.arange(B) * HW1)[:, None]
+        self._agent_ids = np.arange(N)
+        self._metric_names = ("episode_reward", "deliveries", "legs", "leg_steps",
+                              "leg_ratio", "idle_steps", "overridden_actions", "collisions")
+        self._acc = {k: np.zeros(B, dtype=np.float64) for k in self._metric_names}
+        self._occ = np.full((B, HW1), -1, dtype=np.int64)
+        self._explore_rng = np.random.default_rng(0)
+
+    # ------------------------------------------------------------------ randomness
+    def _keys(self, purpose: int, shape: tuple[int, ...], sub: int = 0,
+              envs: np.ndarray | None = None) -> np.ndarray:
+        """``(B, *shape)`` uint64 random keys for one draw (or for the envs given)."""
+        seeds = self.seeds if envs is None else self.seeds[envs]
+        ep = self.episode if envs is None else self.episode[envs]
+        t = self.t if envs is None else self.t[envs]
+        counter = (ep.astype(np.uint64) * _U64(0x100000000) + t.astype(np.uint64)) * _U64(64)
+        counter = counter + _U64(purpose * 1_000_003 + sub)
+        base = _mix64(_mix64(seeds ^ _mix64(counter + _GOLDEN)))
+        size = int(np.prod(shape)) if shape else 1
+        idx = (np.arange(1, size + 1, dtype=np.uint64) * _GOLDEN).reshape(shape)
+        return _mix64(base.reshape((-1,) + (1,) * len(shape)) + idx)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seed: int | Sequence[int] | np.ndarray | None = None) -> None:
+        """Start new episodes in every environment.
+
+        ``seed``: an int (environment b gets ``seed + b``), B ints, or None (a fresh random
+        seed on the first reset, the next episode of the same seeds afterwards).
+        """
+        B, N = self.num_envs, self.n_agents
+        if seed is None:
+            if not getattr(self, "_seeded", False):
+                entropy = np.random.SeedSequence().generate_state(2, dtype=np.uint64)[0]
+                self.seeds = (np.uint64(entropy) + np.arange(B, dtype=np.uint64))
+                self.episode[:] = 0
+            else:
+                self.episode += 1
+        else:
+            seeds = np.atleast_1d(np.asarray(seed))
+            if seeds.size == 1 and B > 1:
+                seeds = int(seeds[0]) + np.arange(B)
+            if seeds.shape != (B,):
+                raise ValueError(f"reset(seed=...) needs an int or {B} seeds, got {seeds.shape}")
+            if not np.issubdtype(seeds.dtype, np.integer):
+                raise ValueError(f"seeds must be integers, got {seeds.dtype}")
+            self.seeds = seeds.astype(np.int64).astype(np.uint64)
+            self.episode[:] = 0
+            self._explore_rng = np.random.default_rng(int(seeds[0]))
+        self._seeded = True
+        self.t[:] = 0
+        # AGVs on distinct random charging cells, random headings.
+        C = self.charger_cells.size
+        pick = np.argsort(self._keys(_R_CHARGER, (C,)), axis=1)[:, :N]
+        self.pos[:] = self.charger_cells[pick]
+        self.heading[:] = (self._keys(_R_HEADING, (N,)) % _U64(4)).astype(np.int64)
+        self.status[:] = WAITING
+        self.target[:] = -1
+        self.loaded[:] = False
+        self.station[:] = -1
+        self.pick_timer[:] = 0
+        self.shelf[:] = False
+        self.shelf[:, self.layout.shelf_cells] = True
+        self.requested[:] = False
+        self.reserved[:] = False
+        self.open_tasks[:] = 0
+        self.visits[:] = 0
+        np.add.at(self.visits.reshape(-1), (self.pos + self._env_offset).ravel(), 1)
+        for acc in self._acc.values():
+            acc[:] = 0.0
+        self._assign()
+        self._send_idle_home()
+        self._refresh_dist_rows()
+        self._draw_order()
+
+    # ------------------------------------------------------------------ masks
+    def _candidates(self) -> tuple[np.ndarray, np.ndarray]:
+        """Destination of every action ``(B, N, 5)`` and its static validity ``(B, N, 5)``."""
+        dirs = MOVE_DIR[self.heading]  # (B, N, 5)
+        cand = self.neighbours[self.pos[..., None], dirs]
+        flat = cand + self._env_offset[..., None]
+        ok = self.passable[cand] & ~(self.loaded[..., None] & self.shelf.reshape(-1)[flat])
+        ok[..., STOP] = True
+        ok[self.status == PICKING, 1:] = False
+        return cand, ok
+
+    def _build_occupancy(self) -> None:
+        self._occ.fill(-1)
+        self._occ.reshape(-1)[(self.pos + self._env_offset).ravel()] = np.tile(
+            self._agent_ids, self.num_envs)
+
+    def state_mask(self) -> np.ndarray:
+        """``(B, N, 5)`` bool: STOP, and moves onto passable, unoccupied cells (SPEC §4)."""
+        cand, ok = self._candidates()
+        self._build_occupancy()
+        occupied = self._occ.reshape(-1)[cand + self._env_offset[..., None]] >= 0
+        mask = ok & ~occupied
+        mask[..., STOP] = True
+        return mask
+
+    def _masks_given(self, cand: np.ndarray, ok: np.ndarray, final: np.ndarray) -> np.ndarray:
+        """Sequential masks ``(B, N, 5)`` when every agent ends the step on ``final``.
+
+        The mask of the k-th agent in commit order depends only on the final cells of
+        earlier agents, so iterating this map reaches the sequential result exactly.
+        """
+        B, N = self.num_envs, self.n_agents
+        off = self._env_offset
+        # Lowest commit rank that claims each cell this step.
+        claim = np.full(B * (self.n_cells + 1), N, dtype=np.int64)
+        np.minimum.at(claim, (final + off).ravel(), self.rank.ravel())
+        flat_cand = cand + off[..., None]
+        rank = self.rank[..., None]
+        claimed = claim[flat_cand] < rank
+        occupant = self._occ.reshape(-1)[flat_cand]  # (B, N, 5), -1 = empty at start
+        safe = np.maximum(occupant, 0).reshape(B, -1)
+        occ_rank = np.take_along_axis(self.rank, safe, axis=1).reshape(occupant.shape)
+        occ_final = np.take_along_axis(final, safe, axis=1).reshape(occupant.shape)
+        freed = (occ_rank < rank) & (occ_final != cand) & (occ_final != self.pos[..., None])
+        mask = ok & ~claimed & ((occupant < 0) | freed)
+        mask[..., STOP] = True
+        return mask
+
+    def sequential_masks(self, committed: np.ndarray | None = None) -> np.ndarray:
+        """``(B, N, 5)`` sequential masks given the actions of agents already committed.
+
+        ``committed``: ``(B, N)`` actions, -1 for agents that have not committed; each
+        agent's mask is exact when all agents earlier in ``self.order`` have committed (the
+        AEC environment asks in that order). Invalid committed actions count as STOP.
+        """
+        cand, ok = self._candidates()
+        self._build_occupancy()
+        final = self.pos.copy()
+        if committed is None:
+            return self._masks_given(cand, ok, final)
+        done = committed >= 0
+        acts = np.where(done, committed, STOP)
+        for _ in range(self.n_agents + 1):
+            mask = self._masks_given(cand, ok, final)
+            valid = np.take_along_axis(mask, acts[..., None], axis=2)[..., 0] & done
+            new_final = np.where(valid, np.take_along_axis(cand, acts[..., None], 2)[..., 0],
+                                 self.pos)
+            if np.array_equal(new_final, final):
+                return mask
+            final = new_final
+        return mask
+
+    # ------------------------------------------------------------------ choosing
+    def choose(self, scores: np.ndarray, epsilon: float | np.ndarray = 0.0,
+               rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Each AGV in commit order takes its best-scoring action under its sequential mask.
+
+        Args:
+            scores: ``(B, N, 5)`` scores (e.g. Q-values); higher is better.
+            epsilon: probability that an AGV takes a uniformly random valid action instead
+                (a scalar or ``(B, N)``).
+            rng: generator for exploration (default: one seeded at ``reset(seed)``).
+
+        Returns:
+            ``actions`` ``(B, N)`` int64 and the sequential ``masks`` ``(B, N, 5)`` used.
+            Passing ``actions`` to :meth:`step` never overrides any of them.
+        """
+        scores = np.asarray(scores, dtype=np.float64)
+        B, N = self.num_envs, self.n_agents
+        if scores.shape != (B, N, N_ACTIONS):
+            raise ValueError(f"scores must have shape {(B, N, N_ACTIONS)}, got {scores.shape}")
+        rng = rng or self._explore_rng
+        eps = np.asarray(epsilon, dtype=np.float64)
+        explore = None
+        if np.any(eps > 0):
+            explore = rng.random((B, N)) < eps
+            noise = rng.random((B, N, N_ACTIONS))
+            scores = np.where(explore[..., None], noise, scores)
+        cand, ok = self._candidates()
+        self._build_occupancy()
+        final = self.pos.copy()
+        for _ in range(N + 1):
+            mask = self._masks_given(cand, ok, final)
+            actions = np.argmax(np.where(mask, scores, -np.inf), axis=2)
+            new_final = np.take_along_axis(cand, actions[..., None], axis=2)[..., 0]
+            if np.array_equal(new_final, final):
+                break
+            final = new_final
+        return actions, mask
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, actions: np.ndarray, order: np.ndarray | None = None) -> StepResult:
+        """Execute ``actions`` ``(B, N)`` in commit order (``order`` ``(B, N)`` overrides it).
+
+        An action invalid at its turn becomes STOP and is reported in ``overridden``.
+        """
+        B, N = self.num_envs, self.n_agents
+        actions = np.asarray(actions)
+        if actions.shape != (B, N):
+            raise ValueError(f"actions must have shape {(B, N)}, got {actions.shape}")
+        if not np.issubdtype(actions.dtype, np.integer):
+            raise ValueError(f"actions must be integers, got dtype {actions.dtype}")
+        if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
+            raise ValueError(f"actions must be in 0..{N_ACTIONS - 1}")
+        if (self.t >= self.config.max_steps).any():
+            raise RuntimeError("step() after the episode was truncated; call reset() first")
+        actions = actions.astype(np.int64)
+        if order is not None:
+            order = np.asarray(order, dtype=np.int64)
+            if order.shape != (B, N) or not (np.sort(order, axis=1) == self._agent_ids).all():
+                raise ValueError(f"order must be a permutation of 0..{N - 1} per environment")
+            self.order = order
+            self.rank = np.argsort(order, axis=1)
+
+        # 1. Sequential validity: iterate to the fixed point (exact, see _masks_given).
+        cand, ok = self._candidates()
+        self._build_occupancy()
+        cand_a = np.take_along_axis(cand, actions[..., None], axis=2)[..., 0]
+        valid = np.take_along_axis(ok, actions[..., None], axis=2)[..., 0]
+        final = np.where(valid, cand_a, self.pos)
+        for _ in range(N + 1):
+            mask = self._masks_given(cand, ok, final)
+            valid = np.take_along_axis(mask, actions[..., None], axis=2)[..., 0]
+            new_final = np.where(valid, cand_a, self.pos)
+            if np.array_equal(new_final, final):
+                break
+            final = new_final
+        overridden = ~valid & (actions != STOP)
+
+        # 2. Move, after remembering what rewards compare against.
+        had_target = self.target >= 0
+        before = self._distance_now()
+        old_pos, old_loaded = self.pos, self.loaded.copy()
+        old_shelf_under = self.shelf.reshape(-1)[final + self._env_offset]
+        status_before = self.status.copy()
+        moved = final != old_pos
+        move_dir = np.take_along_axis(MOVE_DIR[self.heading], actions[..., None], 2)[..., 0]
+        self.heading = np.where(moved, move_dir, self.heading)
+        self.pos = final
+        self.t += 1
+        acc = self._acc
+        acc["collisions"] += self._count_collisions(old_pos, final, old_loaded, old_shelf_under)
+        np.add.at(self.visits.reshape(-1), (final + self._env_offset).ravel(), 1)
+
+        # 3. Rewards (SPEC §6): +1/n when arriving or getting closer, else -1/n.
+        arrived = had_target & (final == self.target)
+        closer = self._distance_now() < before
+        rewards = np.where(had_target, np.where(arrived | closer, 1.0, -1.0), 0.0) / N
+        rewards = rewards.astype(np.float32)
+        global_reward = rewards.sum(axis=1)
+
+        # 4. Task cycle (SPEC §2).
+        acc["idle_steps"] += (status_before == WAITING).sum(axis=1)
+        acc["overridden_actions"] += overridden.sum(axis=1)
+        acc["episode_reward"] += global_reward
+        self._advance_tasks(status_before, arrived)
+        self._assign()
+        self._send_idle_home()
+        self._refresh_dist_rows()
+        self._draw_order()
+        truncated = self.t >= self.config.max_steps
+        return StepResult(rewards, global_reward, overridden, np.zeros(B, dtype=bool), truncated)
+
+    def _distance_now(self) -> np.ndarray:
+        """``(B, N)`` normalised distance of each AGV to its target (0 without one)."""
+        return self._obs_dist[self._dist_row, self.padded_index[self.pos]]
+
+    def _refresh_dist_rows(self) -> None:
+        self._dist_row = self._obs_row(self.target, self.loaded)
+
+    def _count_collisions(self, old: np.ndarray, new: np.ndarray, old_loaded: np.ndarray,
+                          shelf_under: np.ndarray) -> np.ndarray:
+        """Independent check from positions alone: shared cells, swaps, impassable cells."""
+        srt = np.sort(new, axis=1)
+        shared = (srt[:, 1:] == srt[:, :-1]).sum(axis=1)
+        # Swap: i moves to j's old cell while j moves to i's old cell.
+        same = (new[:, :, None] == old[:, None, :]) & (old[:, :, None] == new[:, None, :])
+        same &= (new != old)[:, :, None]
+        swaps = same.sum(axis=(1, 2)) // 2
+        bad_cell = ~self.passable[new] | (old_loaded & shelf_under & (new != old))
+        return shared + swaps + bad_cell.sum(axis=1)
+
+    def _advance_tasks(self, status_before: np.ndarray, arrived: np.ndarray) -> None:
+        acc, t = self._acc, self.t
+        flat_shelf, flat_req = self.shelf.reshape(-1), self.requested.reshape(-1)
+        here = self.pos + self._env_offset
+
+        def finish_leg(which: np.ndarray) -> None:
+            steps = (t[:, None] - self._leg_start)
+            acc["legs"] += which.sum(axis=1)
+            acc["leg_steps"] += np.where(which, steps, 0).sum(axis=1)
+            ratio = steps / np.maximum(self._leg_optimal, 1)
+            acc["leg_ratio"] += np.where(which, ratio, 0.0).sum(axis=1)
+
+        lift = arrived & (status_before == TO_SHELF)
+        deliver = arrived & (status_before == TO_PSE)
+        lay_down = arrived & (status_before == TO_STORAGE)
+        legs_done = lift | deliver | lay_down
+        if legs_done.any():
+            finish_leg(legs_done)
+        if lift.any():
+            flat_shelf[here[lift]] = False
+            flat_req[here[lift]] = False
+            self.loaded |= lift
+            self.status[lift] = TO_PSE
+            b, n = np.nonzero(lift)
+            self.target[b, n] = self._nearest_pse(self.station[b, n], self.pos[b, n])
+            self._start_leg(b, n, loaded=True)
+        if deliver.any():
+            acc["deliveries"] += deliver.sum(axis=1)
+            self.status[deliver] = PICKING
+            self.pick_timer[deliver] = self.config.pick_steps + 1  # counted down below
+            self.target[deliver] = -1
+        picking = self.status == PICKING
+        if picking.any():
+            self.pick_timer[picking] -= 1
+            done = picking & (self.pick_timer <= 0)
+            if done.any():
+                self._send_to_storage(done)
+        if lay_down.any():
+            flat_shelf[here[lay_down]] = True
+            self.reserved.reshape(-1)[here[lay_down]] = False
+            self.loaded &= ~lay_down
+            self.status[lay_down] = WAITING
+            self.target[lay_down] = -1
+        # Idle AGVs that reached their charging cell ("return" mode).
+        home = arrived & (status_before == WAITING)
+        if home.any():
+            self.target[home] = -1
+
+    def _start_leg(self, b: np.ndarray, n: np.ndarray, loaded: bool) -> None:
+        self._leg_start[b, n] = self.t[b]
+        for bi, ni in zip(b.tolist(), n.tolist(), strict=True):
+            dist = self.shortest_distances(int(self.target[bi, ni]), loaded)
+            self._leg_optimal[bi, ni] = dist[self.pos[bi, ni]]
+
+    def _nearest_pse(self, station: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        out = np.empty_like(pos)
+        for i, (s, p) in enumerate(zip(station.tolist(), pos.tolist(), strict=True)):
+            pses = self.station_pses[s]
+            d = [self.shortest_distances(int(e), loaded=True)[p] for e in pses]
+            out[i] = pses[int(np.argmin(d))]
+        return out
+
+    def _send_to_storage(self, done: np.ndarray) -> None:
+        """AGVs whose picking ended get a random free storage cell, one at a time per env."""
+        flat_res = self.reserved.reshape(-1)
+        np.subtract.at(self.open_tasks, (np.nonzero(done)[0], self.station[done]), 1)
+        self.station[done] = -1
+        self.status[done] = TO_STORAGE
+        pending = done.copy()
+        rnd = 0
+        while pending.any():
+            envs = np.flatnonzero(pending.any(axis=1))
+            agents = np.argmax(pending[envs], axis=1)
+            cells = self.storage_cells
+            free = ~self.shelf[envs][:, cells] & ~self.reserved[envs][:, cells]
+            keys = self._keys(_R_STORAGE, (cells.size,), sub=rnd, envs=envs)
+            choice = cells[np.argmax(np.where(free, keys, _U64(0)), axis=1)]
+            self.target[envs, agents] = choice
+            flat_res[choice + envs * (self.n_cells + 1)] = True
+            pending[envs, agents] = False
+            self._start_leg(envs, agents, loaded=True)
+            rnd += 1
+
+    def _assign(self) -> None:
+        """Stations (in random order) below capacity give random free shelves to random
+        waiting AGVs, round after round while both exist (SPEC §2)."""
+        cells = self.storage_cells
+        S = self.layout.n_stations
+        for rnd in range(self.n_agents + 1):
+            waiting = self.status == WAITING  # returning idle AGVs can be assigned too
+            free_shelf = self.shelf[:, cells] & ~self.requested[:, cells]
+            has_room = self.open_tasks < self.capacity
+            need = waiting.any(axis=1) & free_shelf.any(axis=1) & has_room.any(axis=1)
+            if not need.any():
+                return
+            envs = np.flatnonzero(need)
+            station_order = np.argsort(self._keys(_R_STATION, (S,), sub=rnd, envs=envs), axis=1)
+            waiting, free_shelf = waiting[envs], free_shelf[envs]
+            for i in range(S):
+                st = station_order[:, i]
+                ok = ((self.open_tasks[envs, st] < self.capacity) & waiting.any(axis=1)
+                      & free_shelf.any(axis=1))
+                if not ok.any():
+                    continue
+                sub = rnd * S + i
+                shelf_keys = self._keys(_R_SHELF, (cells.size,), sub=sub, envs=envs)
+                agent_keys = self._keys(_R_AGENT, (self.n_agents,), sub=sub, envs=envs)
+                k = np.argmax(np.where(free_shelf, shelf_keys, _U64(0)), axis=1)
+                a = np.argmax(np.where(waiting, agent_keys, _U64(0)), axis=1)
+                e, st, k, a = envs[ok], st[ok], k[ok], a[ok]
+                rows = np.flatnonzero(ok)
+                self.requested[e, cells[k]] = True
+                self.status[e, a] = TO_SHELF
+                self.target[e, a] = cells[k]
+                self.station[e, a] = st
+                self.open_tasks[e, st] += 1
+                self._start_leg(e, a, loaded=False)
+                waiting[rows, a] = False
+                free_shelf[rows, k] = False
+
+    def _send_idle_home(self) -> None:
+        """``idle="return"``: waiting AGVs off a charging cell head for a free one."""
+        if self.config.idle != "return":
+            return
+        need = (self.status == WAITING) & (self.target < 0) & ~self.is_charger[self.pos]
+        if not need.any():
+            return
+        C = self.charger_cells
+        for rnd in range(self.n_agents):
+            envs = np.flatnonzero(need.any(axis=1))
+            if envs.size == 0:
+                return
+            agents = np.argmax(need[envs], axis=1)
+            self._build_occupancy()
+            occupied = self._occ[envs][:, C] >= 0
+            taken = (self.target[envs][:, :, None] == C[None, None, :]).any(axis=1)
+            free = ~occupied & ~taken
+            keys = self._keys(_R_RETURN, (C.size,), sub=rnd, envs=envs)
+            pick = np.argmax(np.where(free, keys, _U64(0)), axis=1)
+            has = free.any(axis=1)
+            self.target[envs[has], agents[has]] = C[pick[has]]
+            need[envs, agents] = False
+
+    def _draw_order(self) -> None:
+        if self.config.agent_order == "fixed":
+            self.order = np.tile(self._agent_ids, (self.num_envs, 1))
+        else:
+            self.order = np.argsort(self._keys(_R_ORDER, (self.n_agents,)), axis=1)
+        self.rank = np.argsort(self.order, axis=1)
+
+    # ------------------------------------------------------------------ observations
+    def observations(self) -> np.ndarray:
+        """``(B, N, 2, v, v)`` float32 local views, rotated so the heading is row 0 (SPEC §5)."""
+        B, N = self.num_envs, self.n_agents
+        P = self.padded_cells
+        self._build_occupancy()
+        occupied = np.zeros((B, P), dtype=bool)
+        occupied[np.arange(B)[:, None], self.padded_index[self.pos]] = True
+        shelf_p = np.zeros((B, P), dtype=bool)
+        shelf_p[:, self.padded_index[:-1]] = self.shelf[:, :-1]
+        stand = self.padded_passable & ~occupied  # (B, P) for unloaded AGVs
+        stand_loaded = stand & ~shelf_p
+        grids = np.stack([stand, stand_loaded], axis=1).astype(np.float32).reshape(-1)
+        window = self.padded_index[self.pos][..., None] + self.window_offsets[self.heading]
+        base = (np.arange(B)[:, None] * 2 + self.loaded) * P
+        obs = np.empty((B, N, 2, window.shape[-1]), dtype=np.float32)
+        obs[:, :, 0] = grids[window + base[..., None]]
+        obs[:, :, 0, window.shape[-1] // 2] = 1.0  # the AGV's own cell
+        obs[:, :, 1] = self._obs_dist.reshape(-1)[window + (self._dist_row * P)[..., None]]
+        v = self.config.view_size
+        return obs.reshape(B, N, 2, v, v)
+
+    def state(self) -> np.ndarray:
+        """``(B, C, S, S)`` float32 global state (SPEC §5): normalised visit counts, and with
+        ``state="rich"`` also AGV positions, loaded AGVs, targets and shelves."""
+        B, N = self.num_envs, self.n_agents
+        H, W = self.layout.rows, self.layout.cols
+        out = np.zeros((B, *self.state_shape), dtype=np.float32)
+        visits = self.visits[:, :-1] / (N * (self.t[:, None] + 1.0))
+        out[:, 0, :H, :W] = visits.reshape(B, H, W)
+        if self.config.state == "rich":
+            bidx = np.repeat(np.arange(B), N)
+            r, c = self.cell_row[self.pos].ravel(), self.cell_col[self.pos].ravel()
+            out[bidx, 1, r, c] = 1.0
+            out[bidx, 2, r, c] = self.loaded.ravel().astype(np.float32)
+            has = self.target.ravel() >= 0
+            tr, tc = self.cell_row[self.target].ravel(), self.cell_col[self.target].ravel()
+            out[bidx[has], 3, tr[has], tc[has]] = 1.0
+            out[:, 4, :H, :W] = self.shelf[:, :-1].reshape(B, H, W)
+        return out
+
+    # ------------------------------------------------------------------ metrics
+    def episode_metrics(self) -> dict[str, np.ndarray]:
+        """SPEC §7 metrics of the episode so far, each ``(B,)``; ``visits`` is ``(B, H, W)``."""
+        acc = self._acc
+        legs = acc["legs"]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            avg_path = np.where(legs > 0, acc["leg_steps"] / legs, np.nan)
+            optimality = np.where(legs > 0, acc["leg_ratio"] / legs, np.nan)
+            idle = np.where(self.t > 0, acc["idle_steps"] / (self.n_agents * self.t), 0.0)
+        return {
+            "episode_reward": acc["episode_reward"].copy(),
+            "deliveries": acc["deliveries"].copy(),
+            "avg_path_length": avg_path,
+            "path_optimality": optimality,
+            "idle_fraction": idle,
+            "overridden_actions": acc["overridden_actions"].copy(),
+            "collisions": acc["collisions"].copy(),
+            "visits": self.visits[:, :-1].reshape(self.num_envs, self.layout.rows,
+                                                  self.layout.cols).copy(),
+        }
+
+    # ------------------------------------------------------------------ inspection
+    def rc(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows and columns of flat cell indices (``-1`` stays ``-1``)."""
+        cells = np.asarray(cells)
+        return (np.where(cells >= 0, self.cell_row[cells], -1),
+                np.where(cells >= 0, self.cell_col[cells], -1))
+
+    def agent_info(self, env: int = 0) -> list[dict[str, object]]:
+        """Per-agent ground truth of one environment (positions as (row, col))."""
+        rows, cols = self.rc(self.pos[env])
+        trows, tcols = self.rc(self.target[env])
+        return [
+            {
+                "position": (int(rows[n]), int(cols[n])),
+                "heading": HEADING_NAMES[int(self.heading[env, n])],
+                "status": STATUS_NAMES[int(self.status[env, n])],
+                "loaded": bool(self.loaded[env, n]),
+                "target": None if self.target[env, n] < 0 else (int(trows[n]), int(tcols[n])),
+            }
+            for n in range(self.n_agents)
+        ]
+
+    def shelf_cells(self, env: int = 0) -> np.ndarray:
+        """Flat cells where a shelf rests in environment ``env``."""
+        return np.flatnonzero(self.shelf[env, :-1])
+
+    def snapshot(self, env: int = 0) -> dict[str, object]:
+        """JSON-ready picture of one environment now (for replays): cells as [row, col]."""
+        rows, cols = self.rc(self.pos[env])
+        trows, tcols = self.rc(self.target[env])
+        metrics = self.episode_metrics()
+        return {
+            "t": int(self.t[env]),
+            "agents": [
+                {"pos": [int(rows[n]), int(cols[n])], "heading": int(self.heading[env, n]),
+                 "status": STATUS_NAMES[int(self.status[env, n])],
+                 "loaded": bool(self.loaded[env, n]),
+                 "target": None if self.target[env, n] < 0 else [int(trows[n]), int(tcols[n])]}
+                for n in range(self.n_agents)
+            ],
+            "shelves": [[int(c // self.layout.cols), int(c % self.layout.cols)]
+                        for c in self.shelf_cells(env)],
+            "metrics": {k: float(v[env]) for k, v in metrics.items() if k != "visits"},
+        }
+
