@@ -11,14 +11,13 @@ from agvmarl.errors import AgvmarlError
 
 # Modules with a ``register(subparsers)`` function that adds subcommands whose handler is
 # stored as ``func`` in the parsed namespace.
-COMMAND_MODULES = (
-    "agvmarl.sim.cli",
-)
+COMMAND_MODULES = ("agvmarl.sim.cli",)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="agvmarl", description="MARL route control of AGVs in fulfillment warehouses.")
+        prog="agvmarl", description="MARL route control of AGVs in fulfillment warehouses."
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMAND_MODULES:

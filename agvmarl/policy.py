@@ -63,8 +63,12 @@ class EpisodeResults:
 
     def mean(self) -> dict[str, float]:
         keys = self.episodes[0].keys() if self.episodes else []
-        return {k: float(np.nanmean([e[k] for e in self.episodes])) if any(
-            np.isfinite(e[k]) for e in self.episodes) else float("nan") for k in keys}
+        return {
+            k: float(np.nanmean([e[k] for e in self.episodes]))
+            if any(np.isfinite(e[k]) for e in self.episodes)
+            else float("nan")
+            for k in keys
+        }
 
 
 def run_episodes(

@@ -15,8 +15,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--layout", default="small", help="built-in name or layout file")
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="warehouse option, e.g. --set pick_steps=5")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="warehouse option, e.g. --set pick_steps=5",
+    )
     p.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
     p.set_defaults(func=run)
 

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from agvmarl.config import from_mapping
 from agvmarl.errors import ConfigError, LayoutError
@@ -48,6 +49,19 @@ def _mix64(x: np.ndarray) -> np.ndarray:
     x = (x ^ (x >> _U64(30))) * _U64(0xBF58476D1CE4E5B9)
     x = (x ^ (x >> _U64(27))) * _U64(0x94D049BB133111EB)
     return x ^ (x >> _U64(31))
+
+
+@dataclass
+class _Moves:
+    """Per-state arrays of the sequential check, all ``(B, N, 5)`` (one entry per action)."""
+
+    cand: np.ndarray  # destination cell
+    ok: np.ndarray  # on the grid, passable for this AGV, allowed by its status
+    flat_cand: np.ndarray  # destination as an index into (B * (cells+1)) arrays
+    empty: np.ndarray  # no AGV on the destination at the start of the step
+    occ_flat: np.ndarray  # index into (B * N) arrays of the destination's occupant
+    occ_earlier: np.ndarray  # that occupant commits earlier
+    state_mask: np.ndarray  # ok and empty (SPEC §4 state mask)
 
 
 @dataclass
@@ -97,14 +111,19 @@ class WarehouseBatch:
         self.num_envs = B = num_envs
         self.n_agents = N = base.n_agents if base.n_agents is not None else lay.n_chargers
         if N > lay.n_chargers:
-            raise LayoutError(lay.name, f"{N} AGVs need {N} charging cells 'C', the layout has "
-                              f"{lay.n_chargers}")
+            raise LayoutError(
+                lay.name, f"{N} AGVs need {N} charging cells 'C', the layout has {lay.n_chargers}"
+            )
         if lay.rows > base.state_size or lay.cols > base.state_size:
-            raise LayoutError(lay.name, f"layout is {lay.rows}x{lay.cols}, larger than the "
-                              f"{base.state_size}x{base.state_size} state grid (set state_size)")
+            raise LayoutError(
+                lay.name,
+                f"layout is {lay.rows}x{lay.cols}, larger than the "
+                f"{base.state_size}x{base.state_size} state grid (set state_size)",
+            )
         self.n_actions = N_ACTIONS
-        self.capacity = (base.station_capacity if base.station_capacity is not None
-                         else -(-N // lay.n_stations))
+        self.capacity = (
+            base.station_capacity if base.station_capacity is not None else -(-N // lay.n_stations)
+        )
         self.obs_shape = (2, base.view_size, base.view_size)
         n_state_channels = 1 if base.state == "visits" else 5
         self.state_shape = (n_state_channels, base.state_size, base.state_size)
@@ -129,6 +148,10 @@ class WarehouseBatch:
             nbr[:HW, d] = np.where(ok, rr * W + cc, HW)
         nbr[:, 4] = np.arange(HW + 1)
         self.neighbours = nbr
+        # (cells*4 + heading) -> destination of each action: one row gather per step.
+        self._cand_table = np.stack([nbr[:, MOVE_DIR[h]] for h in range(4)], axis=1).reshape(
+            (HW + 1) * 4, 5
+        )
         self.passable = np.append(lay.passable_unloaded, False)
         self.is_storage = np.append(lay.is_storage, False)
         self.storage_cells = lay.storage_cells
@@ -137,30 +160,28 @@ class WarehouseBatch:
         self.charger_cells = lay.charger_cells
         self.is_charger = np.append(lay.codes.ravel() == CHARGER, False)
         self.norm = float(H + W - 2) if H + W > 2 else 1.0
-        # Padded coordinates for observation windows.
+        # Padded square coordinates for observation windows: the layout sits at (p, p) of an
+        # S x S grid, so every window is inside it, and rotating the grid by 90 degrees keeps
+        # its shape (one rotated copy per heading makes every window an axis-aligned block).
         v = self.config.view_size
         self.pad = p = v // 2
-        self.padded_cols = Wp = W + 2 * p
-        self.padded_cells = (H + 2 * p) * Wp
-        self.padded_index = np.append((r + p) * Wp + (c + p), 0)  # sentinel unused
-        on = np.zeros((H + 2 * p, Wp), dtype=bool)
-        on[p:p + H, p:p + W] = True
-        self.padded_on_grid = on.ravel()
-        self.padded_passable = np.zeros(self.padded_cells, dtype=bool)
+        self.padded_side = S = max(H, W) + 2 * p
+        self.padded_cells = S * S
+        self.padded_index = np.append((r + p) * S + (c + p), 0)  # sentinel unused
+        self.padded_passable = np.zeros(self.padded_cells, dtype=np.float32)
         self.padded_passable[self.padded_index[:HW]] = lay.passable_unloaded
-        # Window offsets (4, v*v) in padded flat index; view row 0 is straight ahead.
-        ii, jj = np.meshgrid(np.arange(v), np.arange(v), indexing="ij")
-        fwd, right = (p - ii).ravel(), (jj - p).ravel()
-        offs = np.empty((4, v * v), dtype=np.int64)
-        for h in range(4):
-            f, rt = DIRECTIONS[h], DIRECTIONS[(h + 1) % 4]
-            dr = fwd * f[0] + right * rt[0]
-            dc = fwd * f[1] + right * rt[1]
-            offs[h] = dr * Wp + dc
-        self.window_offsets = offs
+        # Top-left corner (row, col) of each cell's window in the grid rotated for heading h.
+        R, Cc = np.append(r + p, p), np.append(c + p, p)
+        rotated = [(R, Cc), (S - 1 - Cc, R), (S - 1 - R, S - 1 - Cc), (Cc, S - 1 - R)]
+        self._window_row = np.stack([rr - p for rr, _ in rotated])  # (4, cells+1)
+        self._window_col = np.stack([cc - p for _, cc in rotated])
+        self._rot_index = np.stack([rr * S + cc for rr, cc in rotated])  # (4, cells+1)
+        self._forward = DIRECTIONS  # (4, 2) forward vector of each heading
+        self._right = DIRECTIONS[[1, 2, 3, 0]]
         # Rows of the distance table: targets can be storage cells, PSEs and chargers.
-        target_cells = np.unique(np.concatenate([lay.storage_cells, lay.pse_cells,
-                                                 lay.charger_cells]))
+        target_cells = np.unique(
+            np.concatenate([lay.storage_cells, lay.pse_cells, lay.charger_cells])
+        )
         self.target_slot = np.full(HW + 1, -1, dtype=np.int64)
         self.target_slot[target_cells] = np.arange(target_cells.size)
         self.n_target_slots = target_cells.size
@@ -173,7 +194,10 @@ class WarehouseBatch:
         # Normalised observation distances in padded coordinates. Row 0 is the "no target"
         # row of zeros; row 1 + slot (+ T when loaded, for "shortest") is a target's row.
         variants = 2 if self.config.distance == "shortest" else 1
-        self._obs_dist = np.zeros((1 + variants * T, self.padded_cells), dtype=np.float32)
+        self._n_obs_rows = 1 + variants * T
+        self._obs_dist = np.zeros((self._n_obs_rows, self.padded_cells), dtype=np.float32)
+        S = self.padded_side
+        self._obs_dist_rot = np.zeros((self._n_obs_rows, 4, S, S), dtype=np.float32)
         self._obs_ready = np.zeros(1 + variants * T, dtype=bool)
         self._obs_ready[0] = True
         self._unreachable = np.int32(4 * HW + 4)
@@ -244,6 +268,9 @@ class WarehouseBatch:
             d = self.shortest_distances(target, bool(loaded)).astype(np.float32)
             values[self.padded_index[:-1]] = np.where(d >= self._unreachable, 1.0, d / self.norm)
         self._obs_dist[row] = values
+        S = self.padded_side
+        for h in range(4):
+            self._obs_dist_rot[row, h] = np.rot90(values.reshape(S, S), k=h)
         self._obs_ready[row] = True
 
     # ------------------------------------------------------------------ dynamic state
@@ -271,15 +298,36 @@ class WarehouseBatch:
         self._leg_optimal = np.zeros((B, N), dtype=np.int64)
         self._env_offset = (np.arange(B) * HW1)[:, None]
         self._agent_ids = np.arange(N)
-        self._metric_names = ("episode_reward", "deliveries", "legs", "leg_steps",
-                              "leg_ratio", "idle_steps", "overridden_actions", "collisions")
+        self._metric_names = (
+            "episode_reward",
+            "deliveries",
+            "legs",
+            "leg_steps",
+            "leg_ratio",
+            "idle_steps",
+            "overridden_actions",
+            "collisions",
+        )
         self._acc = {k: np.zeros(B, dtype=np.float64) for k in self._metric_names}
         self._occ = np.full((B, HW1), -1, dtype=np.int64)
+        self._claim = np.full(B * HW1, N, dtype=np.int64)
+        self._occ_set = np.zeros(0, dtype=np.int64)
+        self._agent_tile = np.tile(np.arange(N), B)
+        self._agent_offset = (np.arange(B) * N)[:, None]
+        self._env_index = np.arange(B)[:, None]
+        # Channel-0 base grids (B, 2, 4, S, S): where an unloaded / loaded AGV could stand
+        # if no AGV were there, rotated for each heading; shelves update it incrementally.
+        S = self.padded_side
+        self._stand = np.zeros((B, 2, 4, S, S), dtype=np.float32)
+        self._moves_cache: _Moves | None = None
+        self._chosen: tuple | None = None
+        self._version = 0
         self._explore_rng = np.random.default_rng(0)
 
     # ------------------------------------------------------------------ randomness
-    def _keys(self, purpose: int, shape: tuple[int, ...], sub: int = 0,
-              envs: np.ndarray | None = None) -> np.ndarray:
+    def _keys(
+        self, purpose: int, shape: tuple[int, ...], sub: int = 0, envs: np.ndarray | None = None
+    ) -> np.ndarray:
         """``(B, *shape)`` uint64 random keys for one draw (or for the envs given)."""
         seeds = self.seeds if envs is None else self.seeds[envs]
         ep = self.episode if envs is None else self.episode[envs]
@@ -302,7 +350,7 @@ class WarehouseBatch:
         if seed is None:
             if not getattr(self, "_seeded", False):
                 entropy = np.random.SeedSequence().generate_state(2, dtype=np.uint64)[0]
-                self.seeds = (np.uint64(entropy) + np.arange(B, dtype=np.uint64))
+                self.seeds = np.uint64(entropy) + np.arange(B, dtype=np.uint64)
                 self.episode[:] = 0
             else:
                 self.episode += 1
@@ -333,6 +381,14 @@ class WarehouseBatch:
         self.shelf[:, self.layout.shelf_cells] = True
         self.requested[:] = False
         self.reserved[:] = False
+        S = self.padded_side
+        for h in range(4):
+            self._stand[:, :, h] = np.rot90(self.padded_passable.reshape(S, S), k=h)
+        self._set_stand_loaded(
+            np.repeat(np.arange(B), self.layout.shelf_cells.size),
+            np.tile(self.layout.shelf_cells, B),
+            0.0,
+        )
         self.open_tasks[:] = 0
         self.visits[:] = 0
         np.add.at(self.visits.reshape(-1), (self.pos + self._env_offset).ravel(), 1)
@@ -344,52 +400,87 @@ class WarehouseBatch:
         self._draw_order()
 
     # ------------------------------------------------------------------ masks
-    def _candidates(self) -> tuple[np.ndarray, np.ndarray]:
-        """Destination of every action ``(B, N, 5)`` and its static validity ``(B, N, 5)``."""
-        dirs = MOVE_DIR[self.heading]  # (B, N, 5)
-        cand = self.neighbours[self.pos[..., None], dirs]
-        flat = cand + self._env_offset[..., None]
-        ok = self.passable[cand] & ~(self.loaded[..., None] & self.shelf.reshape(-1)[flat])
+    def _moves(self) -> _Moves:
+        """The per-state part of the sequential check, computed once per state and order."""
+        if self._moves_cache is not None:
+            return self._moves_cache
+        cand = self._cand_table[self.pos * 4 + self.heading]  # (B, N, 5)
+        flat_cand = cand + self._env_offset[..., None]
+        ok = self.passable[cand]
+        if self.loaded.any():
+            ok &= ~(self.loaded[..., None] & self.shelf.reshape(-1)[flat_cand])
         ok[..., STOP] = True
-        ok[self.status == PICKING, 1:] = False
-        return cand, ok
+        picking = self.status == PICKING
+        if picking.any():
+            ok[picking, 1:] = False
+        self._build_occupancy()
+        occupant = self._occ.reshape(-1)[flat_cand]  # (B, N, 5); -1 = empty at start
+        empty = occupant < 0
+        occ_flat = np.maximum(occupant, 0) + self._agent_offset[..., None]
+        occ_earlier = self.rank.reshape(-1)[occ_flat] < self.rank[..., None]
+        state_mask = ok & empty
+        state_mask[..., STOP] = True
+        self._moves_cache = _Moves(cand, ok, flat_cand, empty, occ_flat, occ_earlier, state_mask)
+        return self._moves_cache
 
     def _build_occupancy(self) -> None:
-        self._occ.fill(-1)
-        self._occ.reshape(-1)[(self.pos + self._env_offset).ravel()] = np.tile(
-            self._agent_ids, self.num_envs)
+        """``self._occ`` (B, cells+1): index of the AGV on each cell, -1 if none."""
+        flat = self._occ.reshape(-1)
+        flat[self._occ_set] = -1  # clear only what the last call set
+        self._occ_set = (self.pos + self._env_offset).ravel()
+        flat[self._occ_set] = self._agent_tile
 
     def state_mask(self) -> np.ndarray:
         """``(B, N, 5)`` bool: STOP, and moves onto passable, unoccupied cells (SPEC §4)."""
-        cand, ok = self._candidates()
-        self._build_occupancy()
-        occupied = self._occ.reshape(-1)[cand + self._env_offset[..., None]] >= 0
-        mask = ok & ~occupied
-        mask[..., STOP] = True
-        return mask
+        return self._moves().state_mask.copy()
 
-    def _masks_given(self, cand: np.ndarray, ok: np.ndarray, final: np.ndarray) -> np.ndarray:
-        """Sequential masks ``(B, N, 5)`` when every agent ends the step on ``final``.
+    def _masks_given(self, moves: _Moves, final: np.ndarray, envs: np.ndarray) -> np.ndarray:
+        """Sequential masks ``(E, N, 5)`` of environments ``envs`` when every agent ends the
+        step on ``final`` ``(B, N)``.
 
         The mask of the k-th agent in commit order depends only on the final cells of
-        earlier agents, so iterating this map reaches the sequential result exactly.
+        earlier agents, so iterating this map from any start reaches the sequential result
+        exactly (after at most N rounds; in practice two or three).
         """
-        B, N = self.num_envs, self.n_agents
-        off = self._env_offset
-        # Lowest commit rank that claims each cell this step.
-        claim = np.full(B * (self.n_cells + 1), N, dtype=np.int64)
-        np.minimum.at(claim, (final + off).ravel(), self.rank.ravel())
-        flat_cand = cand + off[..., None]
-        rank = self.rank[..., None]
-        claimed = claim[flat_cand] < rank
-        occupant = self._occ.reshape(-1)[flat_cand]  # (B, N, 5), -1 = empty at start
-        safe = np.maximum(occupant, 0).reshape(B, -1)
-        occ_rank = np.take_along_axis(self.rank, safe, axis=1).reshape(occupant.shape)
-        occ_final = np.take_along_axis(final, safe, axis=1).reshape(occupant.shape)
-        freed = (occ_rank < rank) & (occ_final != cand) & (occ_final != self.pos[..., None])
-        mask = ok & ~claimed & ((occupant < 0) | freed)
+        rank = self.rank[envs]
+        flat_final = (final[envs] + self._env_offset[envs]).ravel()
+        flat_cand = moves.flat_cand[envs]
+        claim = self._claim  # all N ("unclaimed") between calls
+        # Lowest commit rank that claims each cell (STOP claims the AGV's own cell).
+        np.minimum.at(claim, flat_final, rank.ravel())
+        claimed = claim[flat_cand] < rank[..., None]
+        claim[flat_final] = self.n_agents
+        cand = moves.cand[envs]
+        occ_final = final.reshape(-1)[moves.occ_flat[envs]]
+        # An occupied cell frees up only if its (earlier) occupant leaves, and not by a swap.
+        freed = (
+            moves.occ_earlier[envs] & (occ_final != cand) & (occ_final != self.pos[envs][..., None])
+        )
+        mask = moves.ok[envs] & ~claimed & (moves.empty[envs] | freed)
         mask[..., STOP] = True
         return mask
+
+    def _fixed_point(self, moves: _Moves, pick, final: np.ndarray):
+        """Iterate ``final -> pick(masks(final))`` to its unique fixed point.
+
+        ``pick(mask (E, N, 5), envs) -> (actions (E, N), final (E, N))``. Environments are
+        independent, so each one leaves the iteration as soon as it is stable.
+        """
+        final = final.copy()
+        actions = np.empty(final.shape, dtype=np.int64)
+        masks = np.empty(moves.cand.shape, dtype=bool)
+        active = np.arange(self.num_envs)
+        for _ in range(self.n_agents + 2):
+            mask = self._masks_given(moves, final, active)
+            act, new_final = pick(mask, active)
+            masks[active] = mask
+            actions[active] = act
+            changed = (new_final != final[active]).any(axis=1)
+            if not changed.any():
+                return actions, masks, final
+            final[active] = new_final
+            active = active[changed]
+        raise AssertionError("sequential mask did not converge")  # impossible by construction
 
     def sequential_masks(self, committed: np.ndarray | None = None) -> np.ndarray:
         """``(B, N, 5)`` sequential masks given the actions of agents already committed.
@@ -398,26 +489,28 @@ class WarehouseBatch:
         agent's mask is exact when all agents earlier in ``self.order`` have committed (the
         AEC environment asks in that order). Invalid committed actions count as STOP.
         """
-        cand, ok = self._candidates()
-        self._build_occupancy()
-        final = self.pos.copy()
+        moves = self._moves()
         if committed is None:
-            return self._masks_given(cand, ok, final)
+            return self._masks_given(moves, self.pos, np.arange(self.num_envs))
+        committed = np.asarray(committed, dtype=np.int64)
         done = committed >= 0
         acts = np.where(done, committed, STOP)
-        for _ in range(self.n_agents + 1):
-            mask = self._masks_given(cand, ok, final)
-            valid = np.take_along_axis(mask, acts[..., None], axis=2)[..., 0] & done
-            new_final = np.where(valid, np.take_along_axis(cand, acts[..., None], 2)[..., 0],
-                                 self.pos)
-            if np.array_equal(new_final, final):
-                return mask
-            final = new_final
-        return mask
+        cand_a = np.take_along_axis(moves.cand, acts[..., None], axis=2)[..., 0]
+
+        def pick(mask: np.ndarray, envs: np.ndarray):
+            a = acts[envs]
+            valid = np.take_along_axis(mask, a[..., None], axis=2)[..., 0] & done[envs]
+            return a, np.where(valid, cand_a[envs], self.pos[envs])
+
+        return self._fixed_point(moves, pick, self.pos)[1]
 
     # ------------------------------------------------------------------ choosing
-    def choose(self, scores: np.ndarray, epsilon: float | np.ndarray = 0.0,
-               rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def choose(
+        self,
+        scores: np.ndarray,
+        epsilon: float | np.ndarray = 0.0,
+        rng: np.random.Generator | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Each AGV in commit order takes its best-scoring action under its sequential mask.
 
         Args:
@@ -430,27 +523,27 @@ class WarehouseBatch:
             ``actions`` ``(B, N)`` int64 and the sequential ``masks`` ``(B, N, 5)`` used.
             Passing ``actions`` to :meth:`step` never overrides any of them.
         """
-        scores = np.asarray(scores, dtype=np.float64)
         B, N = self.num_envs, self.n_agents
+        scores = np.asarray(scores)
         if scores.shape != (B, N, N_ACTIONS):
             raise ValueError(f"scores must have shape {(B, N, N_ACTIONS)}, got {scores.shape}")
         rng = rng or self._explore_rng
         eps = np.asarray(epsilon, dtype=np.float64)
-        explore = None
         if np.any(eps > 0):
             explore = rng.random((B, N)) < eps
             noise = rng.random((B, N, N_ACTIONS))
             scores = np.where(explore[..., None], noise, scores)
-        cand, ok = self._candidates()
-        self._build_occupancy()
-        final = self.pos.copy()
-        for _ in range(N + 1):
-            mask = self._masks_given(cand, ok, final)
-            actions = np.argmax(np.where(mask, scores, -np.inf), axis=2)
-            new_final = np.take_along_axis(cand, actions[..., None], axis=2)[..., 0]
-            if np.array_equal(new_final, final):
-                break
-            final = new_final
+        moves = self._moves()
+        cand = moves.cand
+
+        def pick(mask: np.ndarray, envs: np.ndarray):
+            actions = np.argmax(np.where(mask, scores[envs], -np.inf), axis=2)
+            return actions, np.take_along_axis(cand[envs], actions[..., None], axis=2)[..., 0]
+
+        # Start from everyone's favourite under the state mask: usually already the answer.
+        final = pick(moves.state_mask, slice(None))[1]
+        actions, mask, final = self._fixed_point(moves, pick, final)
+        self._chosen = (self._version, actions.copy(), final)
         return actions, mask
 
     # ------------------------------------------------------------------ stepping
@@ -476,20 +569,23 @@ class WarehouseBatch:
                 raise ValueError(f"order must be a permutation of 0..{N - 1} per environment")
             self.order = order
             self.rank = np.argsort(order, axis=1)
+            self._moves_cache = None
 
         # 1. Sequential validity: iterate to the fixed point (exact, see _masks_given).
-        cand, ok = self._candidates()
-        self._build_occupancy()
-        cand_a = np.take_along_axis(cand, actions[..., None], axis=2)[..., 0]
-        valid = np.take_along_axis(ok, actions[..., None], axis=2)[..., 0]
-        final = np.where(valid, cand_a, self.pos)
-        for _ in range(N + 1):
-            mask = self._masks_given(cand, ok, final)
-            valid = np.take_along_axis(mask, actions[..., None], axis=2)[..., 0]
-            new_final = np.where(valid, cand_a, self.pos)
-            if np.array_equal(new_final, final):
-                break
-            final = new_final
+        moves = self._moves()
+        chosen = self._chosen
+        if chosen is not None and chosen[0] == self._version and np.array_equal(chosen[1], actions):
+            valid, final = np.ones((B, N), dtype=bool), chosen[2]  # from choose(): all valid
+        else:
+            cand_a = np.take_along_axis(moves.cand, actions[..., None], axis=2)[..., 0]
+
+            def pick(mask: np.ndarray, envs: np.ndarray):
+                ok_a = np.take_along_axis(mask, actions[envs][..., None], axis=2)[..., 0]
+                return ok_a, np.where(ok_a, cand_a[envs], self.pos[envs])
+
+            start = pick(moves.state_mask, slice(None))[1]
+            valid, _, final = self._fixed_point(moves, pick, start)
+            valid = final == cand_a
         overridden = ~valid & (actions != STOP)
 
         # 2. Move, after remembering what rewards compare against.
@@ -533,15 +629,19 @@ class WarehouseBatch:
     def _refresh_dist_rows(self) -> None:
         self._dist_row = self._obs_row(self.target, self.loaded)
 
-    def _count_collisions(self, old: np.ndarray, new: np.ndarray, old_loaded: np.ndarray,
-                          shelf_under: np.ndarray) -> np.ndarray:
-        """Independent check from positions alone: shared cells, swaps, impassable cells."""
+    def _count_collisions(
+        self, old: np.ndarray, new: np.ndarray, old_loaded: np.ndarray, shelf_under: np.ndarray
+    ) -> np.ndarray:
+        """Independent check from positions alone: shared cells, swaps, impassable cells.
+
+        ``self._occ`` still describes ``old`` positions when this runs.
+        """
         srt = np.sort(new, axis=1)
         shared = (srt[:, 1:] == srt[:, :-1]).sum(axis=1)
-        # Swap: i moves to j's old cell while j moves to i's old cell.
-        same = (new[:, :, None] == old[:, None, :]) & (old[:, :, None] == new[:, None, :])
-        same &= (new != old)[:, :, None]
-        swaps = same.sum(axis=(1, 2)) // 2
+        # Swap: i moves onto j's old cell while j moves onto i's old cell.
+        j = self._occ.reshape(-1)[new + self._env_offset]  # who stood where i is now
+        j_new = new.reshape(-1)[np.maximum(j, 0) + self._agent_offset]
+        swaps = ((j >= 0) & (j != self._agent_ids) & (j_new == old)).sum(axis=1) // 2
         bad_cell = ~self.passable[new] | (old_loaded & shelf_under & (new != old))
         return shared + swaps + bad_cell.sum(axis=1)
 
@@ -551,7 +651,7 @@ class WarehouseBatch:
         here = self.pos + self._env_offset
 
         def finish_leg(which: np.ndarray) -> None:
-            steps = (t[:, None] - self._leg_start)
+            steps = t[:, None] - self._leg_start
             acc["legs"] += which.sum(axis=1)
             acc["leg_steps"] += np.where(which, steps, 0).sum(axis=1)
             ratio = steps / np.maximum(self._leg_optimal, 1)
@@ -565,10 +665,11 @@ class WarehouseBatch:
             finish_leg(legs_done)
         if lift.any():
             flat_shelf[here[lift]] = False
+            b, n = np.nonzero(lift)
+            self._set_stand_loaded(b, self.pos[b, n], 1.0)
             flat_req[here[lift]] = False
             self.loaded |= lift
             self.status[lift] = TO_PSE
-            b, n = np.nonzero(lift)
             self.target[b, n] = self._nearest_pse(self.station[b, n], self.pos[b, n])
             self._start_leg(b, n, loaded=True)
         if deliver.any():
@@ -584,6 +685,8 @@ class WarehouseBatch:
                 self._send_to_storage(done)
         if lay_down.any():
             flat_shelf[here[lay_down]] = True
+            b, n = np.nonzero(lay_down)
+            self._set_stand_loaded(b, self.pos[b, n], 0.0)
             self.reserved.reshape(-1)[here[lay_down]] = False
             self.loaded &= ~lay_down
             self.status[lay_down] = WAITING
@@ -645,8 +748,11 @@ class WarehouseBatch:
             waiting, free_shelf = waiting[envs], free_shelf[envs]
             for i in range(S):
                 st = station_order[:, i]
-                ok = ((self.open_tasks[envs, st] < self.capacity) & waiting.any(axis=1)
-                      & free_shelf.any(axis=1))
+                ok = (
+                    (self.open_tasks[envs, st] < self.capacity)
+                    & waiting.any(axis=1)
+                    & free_shelf.any(axis=1)
+                )
                 if not ok.any():
                     continue
                 sub = rnd * S + i
@@ -689,6 +795,9 @@ class WarehouseBatch:
             need[envs, agents] = False
 
     def _draw_order(self) -> None:
+        # Called once the state of a step (or reset) is final: new state, new caches.
+        self._version += 1
+        self._moves_cache = None
         if self.config.agent_order == "fixed":
             self.order = np.tile(self._agent_ids, (self.num_envs, 1))
         else:
@@ -696,26 +805,42 @@ class WarehouseBatch:
         self.rank = np.argsort(self.order, axis=1)
 
     # ------------------------------------------------------------------ observations
-    def observations(self) -> np.ndarray:
-        """``(B, N, 2, v, v)`` float32 local views, rotated so the heading is row 0 (SPEC §5)."""
+    def _set_stand_loaded(self, envs: np.ndarray, cells: np.ndarray, value: float) -> None:
+        """Mark ``cells`` (not) standable for loaded AGVs in all four rotated grids."""
+        flat = self._stand.reshape(self.num_envs, 2, 4, -1)
+        for h in range(4):
+            flat[envs, 1, h, self._rot_index[h, cells]] = value
+
+    def observations(self, out: np.ndarray | None = None) -> np.ndarray:
+        """``(B, N, 2, v, v)`` float32 local views, rotated so the heading is row 0 (SPEC §5).
+
+        Each window is an axis-aligned block of a grid pre-rotated for the AGV's heading:
+        channel 0 from the env's "could stand here" grid (unloaded / loaded variant), with
+        the cells of other AGVs then cleared; channel 1 from the row of the distance table
+        that belongs to the AGV's target. ``out`` may be a preallocated array to fill.
+        """
         B, N = self.num_envs, self.n_agents
-        P = self.padded_cells
-        self._build_occupancy()
-        occupied = np.zeros((B, P), dtype=bool)
-        occupied[np.arange(B)[:, None], self.padded_index[self.pos]] = True
-        shelf_p = np.zeros((B, P), dtype=bool)
-        shelf_p[:, self.padded_index[:-1]] = self.shelf[:, :-1]
-        stand = self.padded_passable & ~occupied  # (B, P) for unloaded AGVs
-        stand_loaded = stand & ~shelf_p
-        grids = np.stack([stand, stand_loaded], axis=1).astype(np.float32).reshape(-1)
-        window = self.padded_index[self.pos][..., None] + self.window_offsets[self.heading]
-        base = (np.arange(B)[:, None] * 2 + self.loaded) * P
-        obs = np.empty((B, N, 2, window.shape[-1]), dtype=np.float32)
-        obs[:, :, 0] = grids[window + base[..., None]]
-        obs[:, :, 0, window.shape[-1] // 2] = 1.0  # the AGV's own cell
-        obs[:, :, 1] = self._obs_dist.reshape(-1)[window + (self._dist_row * P)[..., None]]
-        v = self.config.view_size
-        return obs.reshape(B, N, 2, v, v)
+        v, p = self.config.view_size, self.pad
+        if out is None:
+            out = np.empty((B, N, 2, v, v), dtype=np.float32)
+        i0 = self._window_row[self.heading, self.pos]  # (B, N)
+        j0 = self._window_col[self.heading, self.pos]
+        stand = sliding_window_view(self._stand, (v, v), axis=(3, 4))
+        out[:, :, 0] = stand[self._env_index, self.loaded.astype(np.int64), self.heading, i0, j0]
+        dist = sliding_window_view(self._obs_dist_rot, (v, v), axis=(2, 3))
+        out[:, :, 1] = dist[self._dist_row, self.heading, i0, j0]
+        # Other AGVs inside the window: their offset in the AGV's own frame.
+        rows, cols = self.cell_row[self.pos], self.cell_col[self.pos]
+        dr = rows[:, None, :] - rows[:, :, None]  # (B, N, N): agent m relative to agent n
+        dc = cols[:, None, :] - cols[:, :, None]
+        f, rt = self._forward[self.heading], self._right[self.heading]  # (B, N, 2)
+        ahead = dr * f[..., 0:1] + dc * f[..., 1:2]
+        right = dr * rt[..., 0:1] + dc * rt[..., 1:2]
+        inside = (np.abs(ahead) <= p) & (np.abs(right) <= p)
+        inside[:, self._agent_ids, self._agent_ids] = False
+        b, n, m = np.nonzero(inside)
+        out[b, n, 0, p - ahead[b, n, m], p + right[b, n, m]] = 0.0
+        return out
 
     def state(self) -> np.ndarray:
         """``(B, C, S, S)`` float32 global state (SPEC §5): normalised visit counts, and with
@@ -753,16 +878,19 @@ class WarehouseBatch:
             "idle_fraction": idle,
             "overridden_actions": acc["overridden_actions"].copy(),
             "collisions": acc["collisions"].copy(),
-            "visits": self.visits[:, :-1].reshape(self.num_envs, self.layout.rows,
-                                                  self.layout.cols).copy(),
+            "visits": self.visits[:, :-1]
+            .reshape(self.num_envs, self.layout.rows, self.layout.cols)
+            .copy(),
         }
 
     # ------------------------------------------------------------------ inspection
     def rc(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows and columns of flat cell indices (``-1`` stays ``-1``)."""
         cells = np.asarray(cells)
-        return (np.where(cells >= 0, self.cell_row[cells], -1),
-                np.where(cells >= 0, self.cell_col[cells], -1))
+        return (
+            np.where(cells >= 0, self.cell_row[cells], -1),
+            np.where(cells >= 0, self.cell_col[cells], -1),
+        )
 
     def agent_info(self, env: int = 0) -> list[dict[str, object]]:
         """Per-agent ground truth of one environment (positions as (row, col))."""
@@ -791,14 +919,18 @@ class WarehouseBatch:
         return {
             "t": int(self.t[env]),
             "agents": [
-                {"pos": [int(rows[n]), int(cols[n])], "heading": int(self.heading[env, n]),
-                 "status": STATUS_NAMES[int(self.status[env, n])],
-                 "loaded": bool(self.loaded[env, n]),
-                 "target": None if self.target[env, n] < 0 else [int(trows[n]), int(tcols[n])]}
+                {
+                    "pos": [int(rows[n]), int(cols[n])],
+                    "heading": int(self.heading[env, n]),
+                    "status": STATUS_NAMES[int(self.status[env, n])],
+                    "loaded": bool(self.loaded[env, n]),
+                    "target": None if self.target[env, n] < 0 else [int(trows[n]), int(tcols[n])],
+                }
                 for n in range(self.n_agents)
             ],
-            "shelves": [[int(c // self.layout.cols), int(c % self.layout.cols)]
-                        for c in self.shelf_cells(env)],
+            "shelves": [
+                [int(c // self.layout.cols), int(c % self.layout.cols)]
+                for c in self.shelf_cells(env)
+            ],
             "metrics": {k: float(v[env]) for k, v in metrics.items() if k != "visits"},
         }
-

@@ -22,8 +22,15 @@ import numpy as np
 from agvmarl.errors import LayoutError
 
 AISLE, WALL, SHELF, EMPTY_STORAGE, CHARGER, PSE, PICKER = range(7)
-CHAR_TO_CODE = {".": AISLE, "#": WALL, "s": SHELF, "o": EMPTY_STORAGE, "C": CHARGER, "E": PSE,
-                "P": PICKER}
+CHAR_TO_CODE = {
+    ".": AISLE,
+    "#": WALL,
+    "s": SHELF,
+    "o": EMPTY_STORAGE,
+    "C": CHARGER,
+    "E": PSE,
+    "P": PICKER,
+}
 CODE_TO_CHAR = {v: k for k, v in CHAR_TO_CODE.items()}
 BUILTIN_LAYOUTS = ("small", "large")
 
@@ -108,12 +115,16 @@ def parse_layout(text: str, name: str = "<string>") -> Layout:
     for r, line in enumerate(lines):
         if len(line) != width:
             raise LayoutError(
-                name, f"row has {len(line)} cells, expected {width} like row 1 (ragged rows)",
-                row=r + 1, col=min(len(line), width) + 1)
+                name,
+                f"row has {len(line)} cells, expected {width} like row 1 (ragged rows)",
+                row=r + 1,
+                col=min(len(line), width) + 1,
+            )
         for c, ch in enumerate(line):
             if ch not in CHAR_TO_CODE:
-                raise LayoutError(name, f"unknown character {ch!r} (allowed: .#soCEP)",
-                                  row=r + 1, col=c + 1)
+                raise LayoutError(
+                    name, f"unknown character {ch!r} (allowed: .#soCEP)", row=r + 1, col=c + 1
+                )
     codes = np.array([[CHAR_TO_CODE[ch] for ch in line] for line in lines], dtype=np.uint8)
     return _validate(codes, name)
 
@@ -135,14 +146,22 @@ def _validate(codes: np.ndarray, name: str) -> Layout:
         touching = [(rr, cc) for rr, cc in _neighbours(r, c, rows, cols) if codes[rr, cc] == PICKER]
         if len(touching) != 1:
             raise LayoutError(
-                name, f"picking-station entrance 'E' touches {len(touching)} 'P' cells, "
-                "expected exactly 1", row=int(r) + 1, col=int(c) + 1)
+                name,
+                f"picking-station entrance 'E' touches {len(touching)} 'P' cells, "
+                "expected exactly 1",
+                row=int(r) + 1,
+                col=int(c) + 1,
+            )
         pse_cells.append(r * cols + c)
         pse_station.append(station_of[touching[0]])
     for i, (r, c) in enumerate(pickers):
         if i not in pse_station:
-            raise LayoutError(name, "picking station 'P' has no entrance 'E' next to it",
-                              row=int(r) + 1, col=int(c) + 1)
+            raise LayoutError(
+                name,
+                "picking station 'P' has no entrance 'E' next to it",
+                row=int(r) + 1,
+                col=int(c) + 1,
+            )
     if not pickers:
         raise LayoutError(name, "layout has no picking station ('P' with an 'E')")
     chargers = np.flatnonzero(codes.ravel() == CHARGER)
@@ -172,8 +191,12 @@ def _validate(codes: np.ndarray, name: str) -> Layout:
     unreachable = np.argwhere(passable & ~seen)
     if unreachable.size:
         r, c = unreachable[0]
-        raise LayoutError(name, f"cell {CODE_TO_CHAR[int(codes[r, c])]!r} cannot be reached from "
-                          "the charging cells", row=int(r) + 1, col=int(c) + 1)
+        raise LayoutError(
+            name,
+            f"cell {CODE_TO_CHAR[int(codes[r, c])]!r} cannot be reached from the charging cells",
+            row=int(r) + 1,
+            col=int(c) + 1,
+        )
     # A loaded AGV must get from every storage cell to an aisle: not enclosed by shelves only.
     return Layout(
         name=name,
@@ -197,8 +220,11 @@ def load_layout(spec: str | Path | Layout) -> Layout:
         return parse_layout(text, name=text_spec)
     path = Path(text_spec)
     if not path.is_file():
-        raise LayoutError(text_spec, "no such layout: not a built-in "
-                          f"({', '.join(BUILTIN_LAYOUTS)}) and no file of that name")
+        raise LayoutError(
+            text_spec,
+            "no such layout: not a built-in "
+            f"({', '.join(BUILTIN_LAYOUTS)}) and no file of that name",
+        )
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
@@ -225,9 +251,14 @@ def generate_layout(
     Returns a validated :class:`Layout` of ``(block_rows*(block_height+1)+3) x
     (block_cols*(block_width+1)+1)`` cells.
     """
-    for label, value, low in (("block_rows", block_rows, 1), ("block_cols", block_cols, 1),
-                              ("block_height", block_height, 1), ("block_width", block_width, 1),
-                              ("stations", stations, 1), ("chargers", chargers, 1)):
+    for label, value, low in (
+        ("block_rows", block_rows, 1),
+        ("block_cols", block_cols, 1),
+        ("block_height", block_height, 1),
+        ("block_width", block_width, 1),
+        ("stations", stations, 1),
+        ("chargers", chargers, 1),
+    ):
         if value < low:
             raise LayoutError("<generated>", f"{label} must be >= {low}, got {value}")
     if not 0.0 <= empty_fraction < 1.0:
@@ -240,7 +271,7 @@ def generate_layout(
         raise LayoutError("<generated>", f"{stations} stations do not fit in {cols} columns")
     grid = np.full((rows, cols), ".", dtype="<U1")
     start = (cols - chargers) // 2
-    grid[0, start:start + chargers] = "C"
+    grid[0, start : start + chargers] = "C"
     storage = []
     for br in range(block_rows):
         for bc in range(block_cols):
@@ -267,6 +298,8 @@ def generate_layout(
         grid[rows - 2, c] = "E"
         grid[rows - 1, c] = "P"
     text = "\n".join("".join(row) for row in grid)
-    name = (f"generated(block_rows={block_rows},block_cols={block_cols},stations={stations},"
-            f"chargers={chargers},seed={seed})")
+    name = (
+        f"generated(block_rows={block_rows},block_cols={block_cols},stations={stations},"
+        f"chargers={chargers},seed={seed})"
+    )
     return parse_layout(text, name=name)
