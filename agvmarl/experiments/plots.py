@@ -1,0 +1,455 @@
+"""Learning curves (the paper's Fig. 4) and the table of final performance, from run dirs.
+
+Per layout and algorithm, each metric is averaged over seeds at every training step, with a
+95 % Student-t confidence band over seeds. Runs whose evaluation grids differ are aligned on
+``training_step``: each run is linearly interpolated onto the union of all steps, inside its
+own range only (never extrapolated), so the number of seeds behind a point can vary near the
+ends; the band needs at least two. Planner runs and the throughput bound are horizontal lines.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import warnings
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agvmarl.experiments.runs import (
+    HIGHER_IS_BETTER,
+    METRIC_COLUMNS,
+    METRIC_LABELS,
+    PAPER_METRICS,
+    Run,
+    algo_order,
+    find_runs,
+    group_runs,
+    warehouse_config,
+)
+from agvmarl.experiments.stats import Summary, summarize, t_ppf
+
+# Okabe–Ito colours (colour-blind safe); the paper's algorithm gets the strongest one and
+# keeps its colour whatever else is plotted.
+FIXED_COLOURS = {"qmix-local": "#D55E00", "qmix": "#0072B2", "vdn": "#009E73", "iql": "#E69F00"}
+SPARE_COLOURS = ("#CC79A7", "#56B4E9", "#8C564B", "#000000", "#F0E442", "#7F7F7F")
+PLANNER_STYLES = ("--", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (3, 1)))
+ALL_METRICS = tuple(c for c in METRIC_COLUMNS if c in METRIC_LABELS)
+
+
+@dataclass
+class Curve:
+    """Mean over seeds of one metric at each training step, with the CI half width."""
+
+    steps: np.ndarray
+    mean: np.ndarray
+    half_width: np.ndarray
+    n: np.ndarray
+
+
+def _smooth(y: np.ndarray, window: int) -> np.ndarray:
+    """Trailing moving average over ``window`` evaluations (NaNs ignored)."""
+    if window <= 1 or y.size == 0:
+        return y
+    finite = np.isfinite(y)
+    vals = np.where(finite, y, 0.0)
+    csum = np.concatenate([[0.0], np.cumsum(vals)])
+    ccount = np.concatenate([[0], np.cumsum(finite)])
+    idx = np.arange(1, y.size + 1)
+    lo = np.maximum(0, idx - window)
+    count = ccount[idx] - ccount[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, (csum[idx] - csum[lo]) / count, np.nan)
+
+
+def aggregate(runs: Sequence[Run], metric: str, confidence: float = 0.95, smooth: int = 1) -> Curve:
+    """Align ``runs`` on training_step and compute mean and t-interval half width per step."""
+    series = []
+    for run in runs:
+        if metric not in run.metrics or run.n_evals == 0:
+            continue
+        x = run.metrics["training_step"]
+        y = _smooth(run.metrics[metric], smooth)
+        ok = np.isfinite(y)
+        if ok.any():
+            series.append((x[ok], y[ok]))
+    if not series:
+        empty = np.zeros(0)
+        return Curve(empty, empty, empty, np.zeros(0, dtype=int))
+    grid = np.unique(np.concatenate([x for x, _ in series]))
+    table = np.full((len(series), grid.size), np.nan)
+    for i, (x, y) in enumerate(series):
+        inside = (grid >= x[0]) & (grid <= x[-1])
+        table[i, inside] = np.interp(grid[inside], x, y)
+    n = np.isfinite(table).sum(axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(table, axis=0)
+        sd = np.nanstd(table, axis=0, ddof=1)
+    tq = {k: t_ppf(0.5 + confidence / 2, k - 1) for k in np.unique(n) if k >= 2}
+    tvals = np.array([tq.get(k, np.nan) for k in n])
+    half = np.where(n >= 2, tvals * sd / np.sqrt(np.maximum(n, 1)), np.nan)
+    return Curve(grid, mean, half, n)
+
+
+def final_values(run: Run, metric: str, window: int = 5) -> float:
+    """A run's final performance: the mean of its last ``window`` evaluations (planners: all)."""
+    y = run.metrics.get(metric)
+    if y is None or y.size == 0:
+        return math.nan
+    tail = y if run.is_planner else y[-window:]
+    tail = tail[np.isfinite(tail)]
+    return float(tail.mean()) if tail.size else math.nan
+
+
+@dataclass
+class FinalRow:
+    """One (layout, algo) line of the final-performance table."""
+
+    layout: str
+    algo: str
+    n_runs: int
+    final_step: float
+    stats: dict[str, Summary]
+
+
+def final_table(
+    runs: Sequence[Run],
+    metrics: Sequence[str] = ALL_METRICS,
+    window: int = 5,
+    confidence: float = 0.95,
+) -> list[FinalRow]:
+    """Summaries over runs of each run's final performance, per layout and algorithm."""
+    rows = []
+    for layout, by_algo in group_runs(list(runs)).items():
+        for algo, group in by_algo.items():
+            last = [float(r.metrics["training_step"][-1]) for r in group if r.n_evals]
+            stats = {
+                m: summarize([final_values(r, m, window) for r in group], confidence)
+                for m in metrics
+                if any(m in r.metrics for r in group)
+            }
+            rows.append(
+                FinalRow(
+                    layout, algo, len(group), float(np.median(last)) if last else math.nan, stats
+                )
+            )
+    return rows
+
+
+def _fmt(value: float, digits: int = 2) -> str:
+    if not math.isfinite(value):
+        return "–"
+    return f"{value:.{digits}f}" if abs(value) < 10_000 else f"{value:.0f}"
+
+
+def table_markdown(
+    rows: Sequence[FinalRow], metrics: Sequence[str] = PAPER_METRICS, window: int = 5
+) -> str:
+    """The final-performance table as Markdown; the best mean per layout and metric in bold."""
+    head = ["layout", "algorithm", "runs", "final step"]
+    for m in metrics:
+        head += [f"{METRIC_LABELS.get(m, m)} (mean ± 95 % CI)", "IQM"]
+    lines = [
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join(["---"] * 2 + ["--:"] * (len(head) - 2)) + "|",
+    ]
+    best: dict[tuple[str, str], float] = {}
+    for m in metrics:
+        for r in rows:
+            s = r.stats.get(m)
+            if s is None or not math.isfinite(s.mean):
+                continue
+            key = (r.layout, m)
+            if key not in best:
+                best[key] = s.mean
+            elif HIGHER_IS_BETTER.get(m, True):
+                best[key] = max(best[key], s.mean)
+            else:
+                best[key] = min(best[key], s.mean)
+    for r in rows:
+        cells = [r.layout, r.algo, str(r.n_runs), _fmt(r.final_step, 0)]
+        for m in metrics:
+            s = r.stats.get(m)
+            if s is None:
+                cells += ["–", "–"]
+                continue
+            text = _fmt(s.mean) + (
+                f" ± {_fmt(s.half_width)}" if math.isfinite(s.half_width) else ""
+            )
+            if best.get((r.layout, m)) == s.mean:
+                text = f"**{text}**"
+            cells += [text, _fmt(s.iqm)]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(
+        f"Final performance of a run: mean of its last {window} evaluations (planners: "
+        "all). Over runs: mean ± half width of the 95 % Student-t interval, and the "
+        "interquartile mean (⌊n/4⌋ cut at each end)."
+    )
+    return "\n".join(lines) + "\n"
+
+
+def write_table_csv(
+    rows: Sequence[FinalRow], path: str | Path, metrics: Sequence[str] = ALL_METRICS
+) -> Path:
+    """The final-performance table as CSV: per metric its mean, CI half width, IQM, sd, n."""
+    path = Path(path)
+    cols = ["layout", "algo", "n_runs", "final_step"]
+    for m in metrics:
+        cols += [f"{m}_mean", f"{m}_ci95", f"{m}_iqm", f"{m}_sd", f"{m}_n"]
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(cols)
+        for r in rows:
+            line: list[Any] = [r.layout, r.algo, r.n_runs, r.final_step]
+            for m in metrics:
+                s = r.stats.get(m)
+                line += [s.mean, s.half_width, s.iqm, s.sd, s.n] if s else [""] * 5
+            writer.writerow(
+                ["" if isinstance(v, float) and not math.isfinite(v) else v for v in line]
+            )
+    return path
+
+
+def colour_map(algos: Iterable[str]) -> dict[str, str]:
+    """A fixed colour per learner algorithm; unknown names take spare colours in order."""
+    out, spare = {}, iter(SPARE_COLOURS * 4)
+    for algo in algos:
+        out[algo] = FIXED_COLOURS.get(algo) or next(spare)
+    return out
+
+
+def _bound_for(run: Run) -> dict[str, float]:
+    """The throughput bound of a run's layout, if the planners package provides one."""
+    try:
+        from agvmarl.planners.bound import throughput_bound
+    except ImportError:
+        return {}
+    try:
+        value = throughput_bound(run.config.get("layout", run.layout), warehouse_config(run.config))
+    except Exception as exc:  # a bug there must not cost the figures; say so
+        warnings.warn(f"throughput bound unavailable for {run.layout}: {exc}", stacklevel=2)
+        return {}
+    if isinstance(value, Mapping):
+        return {k: float(v) for k, v in value.items() if k in METRIC_LABELS}
+    if hasattr(value, "deliveries"):
+        return {"deliveries": float(value.deliveries)}
+    try:
+        return {"deliveries": float(value)}
+    except (TypeError, ValueError):
+        return {}
+
+
+def _step_formatter(value: float, _pos: int) -> str:
+    for div, suffix in ((1e6, "M"), (1e3, "k")):
+        if abs(value) >= div:
+            text = f"{value / div:.2f}".rstrip("0").rstrip(".")
+            return text + suffix
+    return f"{value:.0f}"
+
+
+STYLE = {
+    "font.size": 9,
+    "axes.titlesize": 9.5,
+    "axes.labelsize": 9,
+    "legend.fontsize": 8.5,
+    "xtick.labelsize": 8,
+    "ytick.labelsize": 8,
+    "axes.linewidth": 0.8,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "axes.grid": True,
+    "grid.alpha": 0.25,
+    "grid.linewidth": 0.6,
+    "lines.linewidth": 1.6,
+    "svg.hashsalt": "agvmarl",
+    "savefig.bbox": "tight",
+    "savefig.pad_inches": 0.03,
+}
+
+
+def _draw_panel(
+    ax: Any,
+    by_algo: Mapping[str, list[Run]],
+    metric: str,
+    colours: Mapping[str, str],
+    bound: Mapping[str, float],
+    smooth: int,
+    confidence: float,
+) -> None:
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+
+    learners = {a: rs for a, rs in by_algo.items() if not rs[0].is_planner}
+    planners = {a: rs for a, rs in by_algo.items() if rs[0].is_planner}
+    xmax = 0.0
+    band_vals = []
+    for algo, group in learners.items():
+        curve = aggregate(group, metric, confidence, smooth)
+        if curve.steps.size == 0:
+            continue
+        colour = colours[algo]
+        n_max = int(curve.n.max())
+        ax.plot(curve.steps, curve.mean, color=colour, label=f"{algo} (n={n_max})", zorder=3)
+        ax.fill_between(
+            curve.steps,
+            curve.mean - curve.half_width,
+            curve.mean + curve.half_width,
+            color=colour,
+            alpha=0.2,
+            linewidth=0,
+            zorder=2,
+        )
+        xmax = max(xmax, float(curve.steps[-1]))
+        late = curve.steps >= 0.1 * curve.steps[-1]
+        band_vals.append(
+            np.concatenate(
+                [
+                    (curve.mean - np.nan_to_num(curve.half_width))[late],
+                    (curve.mean + np.nan_to_num(curve.half_width))[late],
+                ]
+            )
+        )
+    for i, (algo, group) in enumerate(planners.items()):
+        vals = [final_values(r, metric) for r in group]
+        vals = [v for v in vals if math.isfinite(v)]
+        if not vals:
+            continue
+        level = float(np.mean(vals))
+        ax.axhline(
+            level,
+            color="#444444",
+            linestyle=PLANNER_STYLES[i % len(PLANNER_STYLES)],
+            linewidth=1.1,
+            label=f"{algo.split(':', 1)[1]} (planner)",
+            zorder=1,
+        )
+        band_vals.append(np.array([level]))
+    if metric in bound:
+        ax.axhline(
+            bound[metric],
+            color="black",
+            linestyle=":",
+            linewidth=1.2,
+            label="throughput bound",
+            zorder=1,
+        )
+        band_vals.append(np.array([bound[metric]]))
+    # Like the paper's Fig. 4, leave out the early part of the path-length curves, whose large
+    # values would squash the rest.
+    if metric == "avg_path_length" and band_vals:
+        vals = np.concatenate(band_vals)
+        vals = vals[np.isfinite(vals)]
+        if vals.size:
+            lo, hi = float(vals.min()), float(vals.max())
+            pad = 0.06 * (hi - lo or abs(hi) or 1.0)
+            ax.set_ylim(lo - pad, hi + pad)
+    if xmax > 0:
+        ax.set_xlim(0, xmax)
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
+    ax.xaxis.set_major_formatter(FuncFormatter(_step_formatter))
+    ax.set_xlabel("training steps")
+    ax.set_ylabel(METRIC_LABELS.get(metric, metric))
+
+
+def _legend(fig: Any, axes: Sequence[Any]) -> None:
+    handles, labels = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    if handles:
+        fig.legend(
+            handles,
+            labels,
+            loc="lower center",
+            bbox_to_anchor=(0.5, 1.0),
+            ncol=min(len(labels), 6),
+            frameon=False,
+        )
+
+
+def plot_results(
+    root: str | Path,
+    out_dir: str | Path | None = None,
+    metrics: Sequence[str] = PAPER_METRICS,
+    formats: Sequence[str] = ("png", "svg"),
+    smooth: int = 1,
+    confidence: float = 0.95,
+    final_window: int = 5,
+    tables_dir: str | Path | None = None,
+) -> list[Path]:
+    """Curves per layout (and all layouts in one figure) plus the final-performance tables.
+
+    Writes ``curves_<layout>.<fmt>`` and ``curves.<fmt>`` to ``out_dir`` (default
+    ``ROOT/figures``) and ``final.md``/``final.csv`` to ``tables_dir`` (``ROOT/tables``).
+    Returns the files written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    root = Path(root)
+    runs = find_runs(root)
+    out_dir = Path(out_dir) if out_dir else root / "figures"
+    tables_dir = Path(tables_dir) if tables_dir else root / "tables"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tables_dir.mkdir(parents=True, exist_ok=True)
+    grouped = group_runs(runs)
+    colours = colour_map(sorted({r.algo for r in runs if not r.is_planner}, key=algo_order))
+    bounds = {
+        layout: _bound_for(next(iter(by_algo.values()))[0]) for layout, by_algo in grouped.items()
+    }
+    written: list[Path] = []
+
+    def save(fig: Any, stem: str) -> None:
+        for fmt in formats:
+            path = out_dir / f"{stem}.{fmt}"
+            meta = {"Date": None} if fmt == "svg" else {}
+            fig.savefig(path, dpi=200, metadata=meta)
+            written.append(path)
+        plt.close(fig)
+
+    with plt.rc_context(STYLE):
+        for layout, by_algo in grouped.items():
+            fig, axes = plt.subplots(
+                1,
+                len(metrics),
+                figsize=(3.3 * len(metrics), 2.7),
+                squeeze=False,
+                layout="constrained",
+            )
+            for ax, metric in zip(axes[0], metrics, strict=True):
+                _draw_panel(ax, by_algo, metric, colours, bounds[layout], smooth, confidence)
+                ax.set_title(f"{layout}: {METRIC_LABELS.get(metric, metric)}")
+            _legend(fig, axes[0])
+            save(fig, f"curves_{layout}")
+        if len(grouped) > 1:
+            fig, axes = plt.subplots(
+                len(grouped),
+                len(metrics),
+                figsize=(3.3 * len(metrics), 2.5 * len(grouped)),
+                squeeze=False,
+                layout="constrained",
+            )
+            for row, (layout, by_algo) in enumerate(grouped.items()):
+                for col, metric in enumerate(metrics):
+                    ax = axes[row, col]
+                    _draw_panel(ax, by_algo, metric, colours, bounds[layout], smooth, confidence)
+                    if col == 0:
+                        ax.set_title(
+                            f"({chr(97 + row)}) {layout} layout", loc="left", fontweight="bold"
+                        )
+            _legend(fig, axes.ravel())
+            save(fig, "curves")
+    rows = final_table(runs, window=final_window, confidence=confidence)
+    md = tables_dir / "final.md"
+    md.write_text(table_markdown(rows, metrics, final_window))
+    written.append(md)
+    written.append(write_table_csv(rows, tables_dir / "final.csv"))
+    return written

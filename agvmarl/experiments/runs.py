@@ -1,0 +1,286 @@
+"""Reading run directories and results directories (docs/ARCHITECTURE.md, "Run directories").
+
+A *run directory* holds ``config.yaml`` (keys include ``algo`` or ``planner``, ``layout``,
+``seed``), ``metrics.csv`` (one row per evaluation) and ``status.json``. A *results directory*
+is any folder with run directories below it; ``agvmarl sweep`` lays them out as
+``RESULTS/runs/<layout>/<algo>/seed<k>/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from agvmarl.config import from_mapping
+from agvmarl.errors import AgvmarlError, ConfigError
+from agvmarl.sim.config import WarehouseConfig
+
+METRIC_COLUMNS = (
+    "training_step",
+    "env_steps",
+    "wall_time_s",
+    "episode_reward",
+    "deliveries",
+    "avg_path_length",
+    "path_optimality",
+    "idle_fraction",
+    "overridden_actions",
+    "collisions",
+)
+# The paper's three metrics (Fig. 4), in its order.
+PAPER_METRICS = ("episode_reward", "avg_path_length", "deliveries")
+METRIC_LABELS = {
+    "episode_reward": "episode reward",
+    "avg_path_length": "average path length (steps)",
+    "deliveries": "shelves arrived at PSEs",
+    "path_optimality": "path optimality (steps / shortest)",
+    "idle_fraction": "idle fraction",
+    "overridden_actions": "overridden actions",
+    "collisions": "collisions",
+}
+# Whether a larger value is better (for tables); path length is a cost.
+HIGHER_IS_BETTER = {
+    "episode_reward": True,
+    "deliveries": True,
+    "avg_path_length": False,
+    "path_optimality": False,
+    "idle_fraction": False,
+    "overridden_actions": False,
+    "collisions": False,
+}
+
+
+@dataclass
+class Run:
+    """One run directory, read.
+
+    Attributes:
+        path: the run directory.
+        config: the parsed ``config.yaml``.
+        algo: the learner's algorithm, or ``planner:NAME`` for a planner baseline.
+        layout: the layout name (a file path's stem for custom layouts).
+        seed: the run's seed, or None if the config has none.
+        status: ``status.json`` parsed (empty when missing).
+        metrics: column name → float array, one value per evaluation row.
+    """
+
+    path: Path
+    config: dict[str, Any]
+    algo: str
+    layout: str
+    seed: int | None
+    status: dict[str, Any] = field(default_factory=dict)
+    metrics: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def is_planner(self) -> bool:
+        return self.algo.startswith("planner:")
+
+    @property
+    def state(self) -> str:
+        return str(self.status.get("state", "unknown"))
+
+    @property
+    def n_evals(self) -> int:
+        steps = self.metrics.get("training_step")
+        return 0 if steps is None else int(steps.size)
+
+    @property
+    def synthetic(self) -> bool:
+        return bool(self.config.get("synthetic", False))
+
+
+def read_status(run_dir: str | Path) -> dict[str, Any]:
+    """``status.json`` of a run directory, or ``{}`` if it is missing or unreadable."""
+    path = Path(run_dir) / "status.json"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def read_config(run_dir: str | Path) -> dict[str, Any]:
+    """``config.yaml`` of a run directory; AgvmarlError if it is missing or not a mapping."""
+    path = Path(run_dir) / "config.yaml"
+    if not path.is_file():
+        raise AgvmarlError(f"{run_dir}: not a run directory (no config.yaml)")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise AgvmarlError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    if not isinstance(data, dict):
+        raise AgvmarlError(f"{path}: expected a mapping at the top level")
+    return data
+
+
+def _to_float(text: str) -> float:
+    text = text.strip()
+    if not text:
+        return math.nan
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
+
+
+def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
+    """Columns of a ``metrics.csv`` as float arrays (empty cells and ``nan`` become NaN).
+
+    Rows are sorted by ``training_step`` and a repeated step keeps its last row, so a run that
+    was resumed and re-evaluated a step does not count it twice.
+    """
+    path = Path(path)
+    try:
+        with path.open(newline="") as fh:
+            reader = csv.DictReader(fh)
+            if reader.fieldnames is None:
+                return {}
+            if "training_step" not in reader.fieldnames:
+                raise AgvmarlError(f"{path}: no training_step column")
+            rows = list(reader)
+    except OSError as exc:
+        raise AgvmarlError(f"{path}: cannot read ({exc.strerror})") from exc
+    columns = {
+        name: np.array([_to_float(r.get(name) or "") for r in rows], dtype=float)
+        for name in reader.fieldnames
+    }
+    steps = columns["training_step"]
+    keep = np.isfinite(steps)
+    if not keep.all():
+        columns = {k: v[keep] for k, v in columns.items()}
+        steps = columns["training_step"]
+    # Last occurrence of each step wins; then sort by step.
+    _, last_rev = np.unique(steps[::-1], return_index=True)
+    idx = np.sort(steps.size - 1 - last_rev)
+    idx = idx[np.argsort(steps[idx], kind="stable")]
+    return {k: v[idx] for k, v in columns.items()}
+
+
+def _layout_name(value: Any) -> str:
+    text = str(value)
+    if os.sep in text or text.endswith(".txt"):
+        return Path(text).stem
+    return text
+
+
+def algo_label(config: Mapping[str, Any]) -> str | None:
+    """``algo`` of a config, ``planner:NAME`` for planner runs, or None."""
+    if config.get("planner"):
+        return f"planner:{config['planner']}"
+    algo = config.get("algo")
+    return None if algo is None else str(algo)
+
+
+def read_run(run_dir: str | Path) -> Run:
+    """Read one run directory; AgvmarlError when it is not one."""
+    run_dir = Path(run_dir)
+    config = read_config(run_dir)
+    # Fall back on the sweep's folder names runs/<layout>/<algo>/seed<k> for missing keys.
+    parts = run_dir.resolve().parts
+    algo = algo_label(config)
+    if algo is None and len(parts) >= 2:
+        algo = parts[-2]
+    layout = config.get("layout")
+    if layout is None and len(parts) >= 3:
+        layout = parts[-3]
+    if algo is None or layout is None:
+        raise AgvmarlError(f"{run_dir}/config.yaml: needs keys algo (or planner) and layout")
+    seed = config.get("seed")
+    if seed is None and parts[-1].startswith("seed") and parts[-1][4:].isdigit():
+        seed = int(parts[-1][4:])
+    metrics_path = run_dir / "metrics.csv"
+    metrics = read_metrics(metrics_path) if metrics_path.is_file() else {}
+    return Run(
+        run_dir,
+        config,
+        algo,
+        _layout_name(layout),
+        None if seed is None else int(seed),
+        read_status(run_dir),
+        metrics,
+    )
+
+
+def find_runs(root: str | Path) -> list[Run]:
+    """All run directories under ``root`` (or ``root`` itself), sorted by layout, algo, seed.
+
+    A run directory is a folder with both ``config.yaml`` and ``metrics.csv``. Raises
+    AgvmarlError when ``root`` is missing or holds none.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise AgvmarlError(f"{root}: no such directory")
+    found: list[Run] = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        if "config.yaml" in filenames and "metrics.csv" in filenames:
+            found.append(read_run(dirpath))
+            dirnames[:] = []  # a run directory's own sub-folders (checkpoints, tb) hold no runs
+            continue
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+    if not found:
+        raise AgvmarlError(
+            f"{root}: not a results directory (no run directory with config.yaml and "
+            "metrics.csv below it)"
+        )
+    found.sort(
+        key=lambda r: (
+            layout_order(r.layout),
+            r.is_planner,
+            algo_order(r.algo),
+            -1 if r.seed is None else r.seed,
+            str(r.path),
+        )
+    )
+    return found
+
+
+def layout_order(name: str) -> tuple[int, str]:
+    """Sort key: the paper's layouts first (small, large), then by name."""
+    known = ("small", "large")
+    return (known.index(name) if name in known else len(known), name)
+
+
+def algo_order(name: str) -> tuple[int, str]:
+    """Sort key: the paper's algorithm first, then its baselines, then the rest by name."""
+    known = ("qmix-local", "qmix", "vdn", "iql")
+    return (known.index(name) if name in known else len(known), name)
+
+
+def group_runs(runs: list[Run]) -> dict[str, dict[str, list[Run]]]:
+    """``{layout: {algo: [runs]}}`` preserving the sorted order of ``find_runs``."""
+    out: dict[str, dict[str, list[Run]]] = {}
+    for run in runs:
+        out.setdefault(run.layout, {}).setdefault(run.algo, []).append(run)
+    return out
+
+
+_WAREHOUSE_FIELDS = set(WarehouseConfig.__dataclass_fields__)
+
+
+def warehouse_config(config: Mapping[str, Any]) -> WarehouseConfig:
+    """The :class:`WarehouseConfig` a run was trained and evaluated with.
+
+    Looks for a nested ``env``/``warehouse``/``sim`` section first, then for top-level keys
+    that are warehouse options; anything else in the run's config is the learner's business.
+    """
+    for key in ("env", "warehouse", "sim"):
+        section = config.get(key)
+        if isinstance(section, Mapping) and set(section) & _WAREHOUSE_FIELDS:
+            data = {k: v for k, v in section.items() if k in _WAREHOUSE_FIELDS}
+            break
+    else:
+        data = {k: v for k, v in config.items() if k in _WAREHOUSE_FIELDS}
+    try:
+        return from_mapping(WarehouseConfig, data)
+    except ConfigError as exc:
+        raise ConfigError(f"warehouse options of the run: {exc}") from exc

@@ -1,0 +1,160 @@
+"""Small, exact statistics for reporting runs: Student-t quantiles, confidence intervals, IQM.
+
+The t quantile is computed from the regularised incomplete beta function (a Lentz continued
+fraction, as in Numerical Recipes §6.4), inverted by bisection, so the project needs no scipy.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+_EPS = 1e-15
+_TINY = 1e-300
+
+
+def _betacf(a: float, b: float, x: float) -> float:
+    """Continued fraction of the incomplete beta function (modified Lentz)."""
+    qab, qap, qam = a + b, a + 1.0, a - 1.0
+    c, d = 1.0, 1.0 - qab * x / qap
+    d = 1.0 / (d if abs(d) > _TINY else _TINY)
+    h = d
+    for m in range(1, 10_000):
+        m2 = 2 * m
+        aa = m * (b - m) * x / ((qam + m2) * (a + m2))
+        d = 1.0 + aa * d
+        d = 1.0 / (d if abs(d) > _TINY else _TINY)
+        c = 1.0 + aa / c
+        c = c if abs(c) > _TINY else _TINY
+        h *= d * c
+        aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
+        d = 1.0 + aa * d
+        d = 1.0 / (d if abs(d) > _TINY else _TINY)
+        c = 1.0 + aa / c
+        c = c if abs(c) > _TINY else _TINY
+        delta = d * c
+        h *= delta
+        if abs(delta - 1.0) < _EPS:
+            return h
+    raise ArithmeticError(f"incomplete beta did not converge for a={a}, b={b}, x={x}")
+
+
+def betainc(a: float, b: float, x: float) -> float:
+    """Regularised incomplete beta function I_x(a, b) for a, b > 0 and 0 <= x <= 1."""
+    if a <= 0 or b <= 0:
+        raise ValueError("betainc needs a > 0 and b > 0")
+    if not 0.0 <= x <= 1.0:
+        raise ValueError("betainc needs 0 <= x <= 1")
+    if x in (0.0, 1.0):
+        return x
+    log_front = (
+        math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    )
+    # The continued fraction converges fast for x < (a+1)/(a+b+2); use the symmetry otherwise.
+    if x < (a + 1.0) / (a + b + 2.0):
+        return math.exp(log_front) * _betacf(a, b, x) / a
+    return 1.0 - math.exp(log_front) * _betacf(b, a, 1.0 - x) / b
+
+
+def t_cdf(t: float, df: float) -> float:
+    """P(T <= t) for Student's t with ``df`` (> 0, not necessarily integer) degrees of freedom."""
+    if df <= 0:
+        raise ValueError(f"degrees of freedom must be > 0, got {df}")
+    if math.isinf(t):
+        return 1.0 if t > 0 else 0.0
+    tail = 0.5 * betainc(df / 2.0, 0.5, df / (df + t * t))
+    return 1.0 - tail if t > 0 else tail
+
+
+def t_ppf(p: float, df: float) -> float:
+    """The p-quantile of Student's t with ``df`` degrees of freedom: t_ppf(0.975, 4) = 2.7764."""
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"p must be in (0, 1), got {p}")
+    if p == 0.5:
+        return 0.0
+    if p < 0.5:
+        return -t_ppf(1.0 - p, df)
+    lo, hi = 0.0, 1.0
+    while t_cdf(hi, df) < p:
+        lo, hi = hi, hi * 2.0
+        if hi > 1e300:
+            return math.inf
+    # Bisection: the CDF is monotone and ~60 halvings reach double precision.
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if t_cdf(mid, df) < p:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-13 * max(1.0, hi):
+            break
+    return 0.5 * (lo + hi)
+
+
+def _clean(samples: Iterable[float]) -> np.ndarray:
+    x = np.asarray(list(samples), dtype=float).ravel()
+    return x[np.isfinite(x)]
+
+
+def mean_ci(samples: Iterable[float], confidence: float = 0.95) -> tuple[float, float]:
+    """``(mean, half_width)`` of the Student-t confidence interval over the finite samples.
+
+    The half width is ``t_{(1+c)/2, n-1} · sd / sqrt(n)`` with the sample standard deviation
+    (ddof = 1); it is NaN for fewer than two samples (no spread can be estimated), and the mean
+    is NaN for none.
+    """
+    x = _clean(samples)
+    n = x.size
+    if n == 0:
+        return math.nan, math.nan
+    mean = float(x.mean())
+    if n < 2:
+        return mean, math.nan
+    sd = float(x.std(ddof=1))
+    return mean, t_ppf(0.5 + confidence / 2.0, n - 1) * sd / math.sqrt(n)
+
+
+def iqm(samples: Iterable[float]) -> float:
+    """Interquartile mean: the mean of the samples left after cutting ⌊n/4⌋ from each end.
+
+    Same convention as ``scipy.stats.trim_mean(x, 0.25)`` and rliable's IQM over runs; for
+    n < 4 nothing is cut and it is the plain mean.
+    """
+    x = np.sort(_clean(samples))
+    n = x.size
+    if n == 0:
+        return math.nan
+    cut = n // 4
+    return float(x[cut : n - cut].mean())
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Statistics of one metric over runs (seeds)."""
+
+    n: int
+    mean: float
+    sd: float
+    half_width: float
+    iqm: float
+    median: float
+
+    @property
+    def low(self) -> float:
+        return self.mean - self.half_width
+
+    @property
+    def high(self) -> float:
+        return self.mean + self.half_width
+
+
+def summarize(samples: Iterable[float], confidence: float = 0.95) -> Summary:
+    """Mean, sd, t-interval half width, IQM and median of the finite samples."""
+    x = _clean(samples)
+    mean, half = mean_ci(x, confidence)
+    sd = float(x.std(ddof=1)) if x.size > 1 else math.nan
+    median = float(np.median(x)) if x.size else math.nan
+    return Summary(int(x.size), mean, sd, half, iqm(x), median)
