@@ -19,7 +19,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 from agvmarl.config import from_mapping
 from agvmarl.errors import ConfigError, LayoutError
@@ -201,6 +200,7 @@ class WarehouseBatch:
         self._obs_ready = np.zeros(1 + variants * T, dtype=bool)
         self._obs_ready[0] = True
         self._unreachable = np.int32(4 * HW + 4)
+        self._nearest_pse_table: np.ndarray | None = None
 
     def shortest_distances(self, target_cell: int, loaded: bool) -> np.ndarray:
         """``(n_cells,)`` int32 breadth-first distance of every cell to ``target_cell``.
@@ -315,10 +315,24 @@ class WarehouseBatch:
         self._agent_tile = np.tile(np.arange(N), B)
         self._agent_offset = (np.arange(B) * N)[:, None]
         self._env_index = np.arange(B)[:, None]
-        # Channel-0 base grids (B, 2, 4, S, S): where an unloaded / loaded AGV could stand
-        # if no AGV were there, rotated for each heading; shelves update it incrementally.
-        S = self.padded_side
-        self._stand = np.zeros((B, 2, 4, S, S), dtype=np.float32)
+        # Plane ids (load state * 4 + heading) in the order the stamp indices are built.
+        self._plane_ids = np.array([lv * 4 + h for lv in range(2) for h in range(4)])
+        # One source array for observation gathers, (B*8 + rows*4, S, S) planes: first each
+        # env's "could stand here" grids (2 load states x 4 headings; shelves update them
+        # incrementally), then the distance table's rows, each rotated for the 4 headings.
+        S, rows = self.padded_side, self._n_obs_rows
+        self._obs_src = np.zeros((B * 8 + rows * 4, S, S), dtype=np.float32)
+        self._stand = self._obs_src[: B * 8].reshape(B, 2, 4, S, S)
+        self._obs_src[B * 8 :] = self._obs_dist_rot.reshape(rows * 4, S, S)
+        self._obs_dist_rot = self._obs_src[B * 8 :].reshape(rows, 4, S, S)  # a view from now on
+        # The same memory seen as overlapping rows of v floats (one "item" per start cell), so
+        # that a window is v row gathers instead of v*v element gathers.
+        v = self.config.view_size
+        flat = self._obs_src.reshape(-1)
+        self._obs_rows = np.ndarray(
+            shape=(flat.size - v + 1,), dtype=np.dtype((np.void, 4 * v)), buffer=flat, strides=(4,)
+        )
+        self._row_steps = np.arange(v) * S
         self._moves_cache: _Moves | None = None
         self._chosen: tuple | None = None
         self._version = 0
@@ -464,20 +478,21 @@ class WarehouseBatch:
         """Iterate ``final -> pick(masks(final))`` to its unique fixed point.
 
         ``pick(mask (E, N, 5), envs) -> (actions (E, N), final (E, N))``. Environments are
-        independent, so each one leaves the iteration as soon as it is stable.
+        independent, so each one leaves the iteration as soon as it is stable; the first
+        round covers all of them (``envs`` is then a slice, which makes views, not copies).
         """
-        final = final.copy()
-        actions = np.empty(final.shape, dtype=np.int64)
-        masks = np.empty(moves.cand.shape, dtype=bool)
-        active = np.arange(self.num_envs)
-        for _ in range(self.n_agents + 2):
+        masks = self._masks_given(moves, final, slice(None))
+        actions, new_final = pick(masks, slice(None))
+        active = np.flatnonzero((new_final != final).any(axis=1))
+        final = new_final
+        for _ in range(self.n_agents + 1):
+            if active.size == 0:
+                return actions, masks, final
             mask = self._masks_given(moves, final, active)
             act, new_final = pick(mask, active)
             masks[active] = mask
             actions[active] = act
             changed = (new_final != final[active]).any(axis=1)
-            if not changed.any():
-                return actions, masks, final
             final[active] = new_final
             active = active[changed]
         raise AssertionError("sequential mask did not converge")  # impossible by construction
@@ -595,7 +610,7 @@ class WarehouseBatch:
         old_shelf_under = self.shelf.reshape(-1)[final + self._env_offset]
         status_before = self.status.copy()
         moved = final != old_pos
-        move_dir = np.take_along_axis(MOVE_DIR[self.heading], actions[..., None], 2)[..., 0]
+        move_dir = MOVE_DIR[self.heading, actions]
         self.heading = np.where(moved, move_dir, self.heading)
         self.pos = final
         self.t += 1
@@ -697,18 +712,27 @@ class WarehouseBatch:
             self.target[home] = -1
 
     def _start_leg(self, b: np.ndarray, n: np.ndarray, loaded: bool) -> None:
+        """Agents ``(b, n)`` got a new target now: remember when, and its shortest length."""
         self._leg_start[b, n] = self.t[b]
-        for bi, ni in zip(b.tolist(), n.tolist(), strict=True):
-            dist = self.shortest_distances(int(self.target[bi, ni]), loaded)
-            self._leg_optimal[bi, ni] = dist[self.pos[bi, ni]]
+        targets = self.target[b, n]
+        li = int(loaded)
+        slots = self.target_slot[targets]
+        missing = ~self._bfs_ready[li, slots]
+        if missing.any():
+            for cell in np.unique(targets[missing]):
+                self.shortest_distances(int(cell), loaded)
+        self._leg_optimal[b, n] = self._bfs[li, slots, self.pos[b, n]]
 
     def _nearest_pse(self, station: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        out = np.empty_like(pos)
-        for i, (s, p) in enumerate(zip(station.tolist(), pos.tolist(), strict=True)):
-            pses = self.station_pses[s]
-            d = [self.shortest_distances(int(e), loaded=True)[p] for e in pses]
-            out[i] = pses[int(np.argmin(d))]
-        return out
+        """Nearest entrance (loaded shortest path; lowest index on ties) of each station."""
+        if self._nearest_pse_table is None:
+            table = np.empty((self.layout.n_stations, self.n_cells + 1), dtype=np.int64)
+            for st, pses in enumerate(self.station_pses):
+                d = np.stack([self.shortest_distances(int(e), loaded=True) for e in pses])
+                table[st, : self.n_cells] = pses[np.argmin(d, axis=0)]
+                table[st, self.n_cells] = pses[0]
+            self._nearest_pse_table = table
+        return self._nearest_pse_table[station, pos]
 
     def _send_to_storage(self, done: np.ndarray) -> None:
         """AGVs whose picking ended get a random free storage cell, one at a time per env."""
@@ -814,32 +838,34 @@ class WarehouseBatch:
     def observations(self, out: np.ndarray | None = None) -> np.ndarray:
         """``(B, N, 2, v, v)`` float32 local views, rotated so the heading is row 0 (SPEC §5).
 
-        Each window is an axis-aligned block of a grid pre-rotated for the AGV's heading:
-        channel 0 from the env's "could stand here" grid (unloaded / loaded variant), with
-        the cells of other AGVs then cleared; channel 1 from the row of the distance table
-        that belongs to the AGV's target. ``out`` may be a preallocated array to fill.
+        Each window is an axis-aligned block of a plane pre-rotated for the AGV's heading, so
+        both channels come from one gather of window rows (v contiguous floats each): channel
+        0 from the env's "could stand here" plane (unloaded / loaded variant) with every
+        AGV's cell stamped out for the gather, channel 1 from the plane of the AGV's target
+        in the distance table. ``out`` may be a preallocated array to fill.
         """
         B, N = self.num_envs, self.n_agents
-        v, p = self.config.view_size, self.pad
+        v, p, S = self.config.view_size, self.pad, self.padded_side
+        heading, pos = self.heading, self.pos
+        planes = np.empty((B, N, 2), dtype=np.int64)
+        planes[..., 0] = self._env_index * 8 + self.loaded * 4 + heading
+        planes[..., 1] = (B * 8) + self._dist_row * 4 + heading
+        corner = self._window_row[heading, pos] * S + self._window_col[heading, pos]
+        rows = (planes * (S * S) + corner[..., None])[..., None] + self._row_steps  # (B,N,2,v)
+        # Stamp out the cells with an AGV in all 8 planes of its env, gather, restore.
+        stamp = (self._env_index[..., None] * 8 + self._plane_ids) * self.padded_cells + (
+            self._rot_index[:, pos].transpose(1, 2, 0)[..., None, :].repeat(2, axis=2)
+        ).reshape(B, N, 8)
+        flat_src = self._obs_src.reshape(-1)
+        saved = flat_src[stamp]
+        flat_src[stamp] = 0.0
+        gathered = self._obs_rows[rows].view(np.float32).reshape(B, N, 2, v, v)
+        flat_src[stamp] = saved
         if out is None:
-            out = np.empty((B, N, 2, v, v), dtype=np.float32)
-        i0 = self._window_row[self.heading, self.pos]  # (B, N)
-        j0 = self._window_col[self.heading, self.pos]
-        stand = sliding_window_view(self._stand, (v, v), axis=(3, 4))
-        out[:, :, 0] = stand[self._env_index, self.loaded.astype(np.int64), self.heading, i0, j0]
-        dist = sliding_window_view(self._obs_dist_rot, (v, v), axis=(2, 3))
-        out[:, :, 1] = dist[self._dist_row, self.heading, i0, j0]
-        # Other AGVs inside the window: their offset in the AGV's own frame.
-        rows, cols = self.cell_row[self.pos], self.cell_col[self.pos]
-        dr = rows[:, None, :] - rows[:, :, None]  # (B, N, N): agent m relative to agent n
-        dc = cols[:, None, :] - cols[:, :, None]
-        f, rt = self._forward[self.heading], self._right[self.heading]  # (B, N, 2)
-        ahead = dr * f[..., 0:1] + dc * f[..., 1:2]
-        right = dr * rt[..., 0:1] + dc * rt[..., 1:2]
-        inside = (np.abs(ahead) <= p) & (np.abs(right) <= p)
-        inside[:, self._agent_ids, self._agent_ids] = False
-        b, n, m = np.nonzero(inside)
-        out[b, n, 0, p - ahead[b, n, m], p + right[b, n, m]] = 0.0
+            out = gathered
+        else:
+            out[...] = gathered
+        out[:, :, 0, p, p] = 1.0  # the AGV's own cell
         return out
 
     def state(self) -> np.ndarray:

@@ -1,0 +1,143 @@
+"""Environment throughput: agent-steps per second with observations and random valid actions.
+
+Runs on one core (pinned), for the built-in layouts: the batched core with B in {1, 16, 256,
+1024}, the PettingZoo parallel env (one warehouse, dict API), and, if installed
+(``pip install -e .[bench]``), the RWARE 2.0 warehouse in the same run for the ratio.
+
+    python benchmarks/bench_env.py [--seconds 2] [--repeats 3] [--json out.json]
+
+Each figure is the best of ``--repeats`` timed runs of at least ``--seconds`` each (the best
+is the least disturbed by other processes on a shared machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from agvmarl.sim.core import N_ACTIONS, WarehouseBatch  # noqa: E402
+
+
+def _best_rate(run_chunk, agent_steps_per_chunk: int, seconds: float, repeats: int) -> float:
+    """Best agent-steps/s over ``repeats`` runs of ``run_chunk`` lasting >= ``seconds``."""
+    best = 0.0
+    run_chunk()  # warm-up (lazy tables, allocations)
+    for _ in range(repeats):
+        chunks, start = 0, time.perf_counter()
+        while True:
+            run_chunk()
+            chunks += 1
+            elapsed = time.perf_counter() - start
+            if elapsed >= seconds:
+                break
+        best = max(best, chunks * agent_steps_per_chunk / elapsed)
+    return best
+
+
+def bench_core(layout: str, num_envs: int, seconds: float, repeats: int) -> float:
+    env = WarehouseBatch(layout, num_envs=num_envs)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    chunk = 20
+    out = np.empty((num_envs, env.n_agents, *env.obs_shape), dtype=np.float32)
+
+    def run_chunk() -> None:
+        for _ in range(chunk):
+            env.observations(out=out)
+            actions, _ = env.choose(rng.random((num_envs, env.n_agents, N_ACTIONS)))
+            if env.step(actions).truncated.all():
+                env.reset()
+
+    return _best_rate(run_chunk, chunk * num_envs * env.n_agents, seconds, repeats)
+
+
+def bench_pettingzoo(layout: str, seconds: float, repeats: int) -> float | None:
+    try:
+        from agvmarl import parallel_env
+    except ImportError:
+        return None
+    env = parallel_env(layout=layout)
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    n = len(env.possible_agents)
+    chunk = 20
+
+    def run_chunk() -> None:
+        nonlocal obs
+        for _ in range(chunk):
+            actions = {}
+            for agent, o in obs.items():
+                valid = np.flatnonzero(o["action_mask"])
+                actions[agent] = int(valid[rng.integers(valid.size)])
+            obs, _, _, truncations, _ = env.step(actions)
+            if not env.agents:
+                obs, _ = env.reset()
+
+    return _best_rate(run_chunk, chunk * n, seconds, repeats)
+
+
+def bench_rware(name: str, seconds: float, repeats: int) -> float | None:
+    try:
+        import gymnasium as gym
+        import rware  # noqa: F401
+    except ImportError:
+        return None
+    env = gym.make(name, disable_env_checker=True).unwrapped
+    env.reset(seed=0)
+    n = env.n_agents
+    rng = np.random.default_rng(0)
+    chunk = 20
+
+    def run_chunk() -> None:
+        for _ in range(chunk):
+            _, _, done, trunc, _ = env.step(tuple(rng.integers(0, 5, n).tolist()))
+            if done or trunc:
+                env.reset()
+
+    return _best_rate(run_chunk, chunk * n, seconds, repeats)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=2.0)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--batches", default="1,16,256,1024")
+    parser.add_argument("--layouts", default="small,large")
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core
+    results: dict[str, float | None] = {}
+    rware_envs = {"small": "rware-small-8ag-v2", "large": "rware-medium-14ag-v2"}
+    for layout in args.layouts.split(","):
+        rw = bench_rware(rware_envs[layout], args.seconds, args.repeats)
+        results[f"rware/{rware_envs[layout]}"] = rw
+        pz = bench_pettingzoo(layout, args.seconds, args.repeats)
+        results[f"{layout}/pettingzoo-parallel"] = pz
+        for b in (int(x) for x in args.batches.split(",")):
+            results[f"{layout}/core-B{b}"] = bench_core(layout, b, args.seconds, args.repeats)
+        for key in list(results):
+            if key.startswith(layout) and rw and results[key]:
+                results[f"{key} / rware"] = results[key] / rw
+    print(f"python {platform.python_version()}, numpy {np.__version__}, one core")
+    for key, value in results.items():
+        if value is None:
+            print(f"{key:45s} (not installed)")
+        elif "/ rware" in key:
+            print(f"{key:45s} {value:10.1f}x")
+        else:
+            print(f"{key:45s} {value:12,.0f} agent-steps/s")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(results, fh, indent=2)
+
+
+if __name__ == "__main__":
+    main()
