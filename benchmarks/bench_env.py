@@ -51,7 +51,9 @@ def bench_core(layout: str, num_envs: int, seconds: float, repeats: int) -> floa
     def run_chunk() -> None:
         for _ in range(chunk):
             env.observations(out=out)
-            actions, _ = env.choose(rng.random((num_envs, env.n_agents, N_ACTIONS)))
+            actions, _ = env.choose(
+                rng.random((num_envs, env.n_agents, N_ACTIONS)), return_masks=False
+            )
             if env.step(actions).truncated.all():
                 env.reset()
 

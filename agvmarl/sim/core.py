@@ -61,6 +61,7 @@ class _Moves:
     occ_flat: np.ndarray  # index into (B * N) arrays of the destination's occupant
     occ_earlier: np.ndarray  # that occupant commits earlier
     state_mask: np.ndarray  # ok and empty (SPEC §4 state mask)
+    blocked: np.ndarray  # ok, but the destination holds an earlier AGV at the start
 
 
 @dataclass
@@ -434,7 +435,13 @@ class WarehouseBatch:
         occ_earlier = self.rank.reshape(-1)[occ_flat] < self.rank[..., None]
         state_mask = ok & empty
         state_mask[..., STOP] = True
-        self._moves_cache = _Moves(cand, ok, flat_cand, empty, occ_flat, occ_earlier, state_mask)
+        # Moves that only the sequential mask can allow: onto a cell whose occupant commits
+        # earlier (and might leave).
+        blocked = ok & ~empty & occ_earlier
+        blocked[..., STOP] = False
+        self._moves_cache = _Moves(
+            cand, ok, flat_cand, empty, occ_flat, occ_earlier, state_mask, blocked
+        )
         return self._moves_cache
 
     def _build_occupancy(self) -> None:
@@ -474,28 +481,58 @@ class WarehouseBatch:
         mask[..., STOP] = True
         return mask
 
-    def _fixed_point(self, moves: _Moves, pick, final: np.ndarray):
+    def _fixed_point(
+        self,
+        moves: _Moves,
+        pick,
+        actions: np.ndarray,
+        final: np.ndarray,
+        active: np.ndarray,
+        need_masks: bool,
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """Iterate ``final -> pick(masks(final))`` to its unique fixed point.
 
-        ``pick(mask (E, N, 5), envs) -> (actions (E, N), final (E, N))``. Environments are
-        independent, so each one leaves the iteration as soon as it is stable; the first
-        round covers all of them (``envs`` is then a slice, which makes views, not copies).
+        Args:
+            pick: ``pick(mask (E, N, 5), envs) -> (actions (E, N), final (E, N))``.
+            actions, final: ``(B, N)`` starting guess (``pick`` under the state mask).
+            active: environments whose guess may not be the fixed point yet; the others are
+                known to be settled (see the callers) and are not iterated.
+            need_masks: also return the sequential masks ``(B, N, 5)`` of every environment.
+
+        Environments are independent, so each one leaves the iteration once it is stable.
         """
-        masks = self._masks_given(moves, final, slice(None))
-        actions, new_final = pick(masks, slice(None))
-        active = np.flatnonzero((new_final != final).any(axis=1))
-        final = new_final
-        for _ in range(self.n_agents + 1):
+        actions, final = actions.copy(), final.copy()
+        masks = np.empty(moves.cand.shape, dtype=bool) if need_masks else None
+        settled = np.ones(self.num_envs, dtype=bool)
+        settled[active] = False
+        for _ in range(self.n_agents + 2):
             if active.size == 0:
-                return actions, masks, final
+                break
             mask = self._masks_given(moves, final, active)
             act, new_final = pick(mask, active)
-            masks[active] = mask
+            if masks is not None:
+                masks[active] = mask
             actions[active] = act
             changed = (new_final != final[active]).any(axis=1)
             final[active] = new_final
             active = active[changed]
-        raise AssertionError("sequential mask did not converge")  # impossible by construction
+        else:
+            raise AssertionError("sequential mask did not converge")  # impossible
+        if masks is not None and settled.any():
+            envs = np.flatnonzero(settled)
+            masks[envs] = self._masks_given(moves, final, envs)
+        return actions, masks, final
+
+    def _unsettled(self, moves: _Moves, final: np.ndarray, maybe_more: np.ndarray) -> np.ndarray:
+        """Environments where a guess picked under the state mask may not be the fixed point.
+
+        Under the sequential mask an AGV loses a cell only to an earlier AGV that ends there
+        (so two guesses on one cell), and gains only cells whose earlier occupant leaves
+        (``maybe_more``: it would prefer such a cell). Elsewhere the guess is the answer.
+        """
+        srt = np.sort(final, axis=1)
+        shared = (srt[:, 1:] == srt[:, :-1]).any(axis=1)
+        return np.flatnonzero(shared | maybe_more.any(axis=1))
 
     def sequential_masks(self, committed: np.ndarray | None = None) -> np.ndarray:
         """``(B, N, 5)`` sequential masks given the actions of agents already committed.
@@ -517,7 +554,9 @@ class WarehouseBatch:
             valid = np.take_along_axis(mask, a[..., None], axis=2)[..., 0] & done[envs]
             return a, np.where(valid, cand_a[envs], self.pos[envs])
 
-        return self._fixed_point(moves, pick, self.pos)[1]
+        everyone = np.arange(self.num_envs)
+        start = self.pos.copy()
+        return self._fixed_point(moves, pick, acts, start, everyone, need_masks=True)[1]
 
     # ------------------------------------------------------------------ choosing
     def choose(
@@ -525,7 +564,8 @@ class WarehouseBatch:
         scores: np.ndarray,
         epsilon: float | np.ndarray = 0.0,
         rng: np.random.Generator | None = None,
-    ) -> tuple[np.ndarray, np.ndarray]:
+        return_masks: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """Each AGV in commit order takes its best-scoring action under its sequential mask.
 
         Args:
@@ -533,33 +573,38 @@ class WarehouseBatch:
             epsilon: probability that an AGV takes a uniformly random valid action instead
                 (a scalar or ``(B, N)``).
             rng: generator for exploration (default: one seeded at ``reset(seed)``).
+            return_masks: compute and return the masks (skip it in hot loops).
 
         Returns:
-            ``actions`` ``(B, N)`` int64 and the sequential ``masks`` ``(B, N, 5)`` used.
-            Passing ``actions`` to :meth:`step` never overrides any of them.
+            ``actions`` ``(B, N)`` int64 and the sequential ``masks`` ``(B, N, 5)`` used
+            (None if not asked for). Passing ``actions`` to :meth:`step` never overrides any.
         """
         B, N = self.num_envs, self.n_agents
         scores = np.asarray(scores)
         if scores.shape != (B, N, N_ACTIONS):
             raise ValueError(f"scores must have shape {(B, N, N_ACTIONS)}, got {scores.shape}")
         rng = rng or self._explore_rng
-        eps = np.asarray(epsilon, dtype=np.float64)
-        if np.any(eps > 0):
-            explore = rng.random((B, N)) < eps
+        if np.any(np.asarray(epsilon) > 0):
+            explore = rng.random((B, N)) < epsilon
             noise = rng.random((B, N, N_ACTIONS))
             scores = np.where(explore[..., None], noise, scores)
         moves = self._moves()
         cand = moves.cand
 
-        def pick(mask: np.ndarray, envs: np.ndarray):
+        def pick(mask: np.ndarray, envs: np.ndarray | slice):
             actions = np.argmax(np.where(mask, scores[envs], -np.inf), axis=2)
             return actions, np.take_along_axis(cand[envs], actions[..., None], axis=2)[..., 0]
 
         # Start from everyone's favourite under the state mask: usually already the answer.
-        final = pick(moves.state_mask, slice(None))[1]
-        actions, mask, final = self._fixed_point(moves, pick, final)
+        actions, final = pick(moves.state_mask, slice(None))
+        best = np.take_along_axis(scores, actions[..., None], axis=2)
+        prefers_blocked = (moves.blocked & (scores >= best)).any(axis=2)
+        active = self._unsettled(moves, final, prefers_blocked)
+        actions, masks, final = self._fixed_point(
+            moves, pick, actions, final, active, need_masks=return_masks
+        )
         self._chosen = (self._version, actions.copy(), final)
-        return actions, mask
+        return actions, masks
 
     # ------------------------------------------------------------------ stepping
     def step(self, actions: np.ndarray, order: np.ndarray | None = None) -> StepResult:
@@ -594,12 +639,14 @@ class WarehouseBatch:
         else:
             cand_a = np.take_along_axis(moves.cand, actions[..., None], axis=2)[..., 0]
 
-            def pick(mask: np.ndarray, envs: np.ndarray):
+            def pick(mask: np.ndarray, envs: np.ndarray | slice):
                 ok_a = np.take_along_axis(mask, actions[envs][..., None], axis=2)[..., 0]
-                return ok_a, np.where(ok_a, cand_a[envs], self.pos[envs])
+                return actions[envs], np.where(ok_a, cand_a[envs], self.pos[envs])
 
             start = pick(moves.state_mask, slice(None))[1]
-            valid, _, final = self._fixed_point(moves, pick, start)
+            wants_blocked = np.take_along_axis(moves.blocked, actions[..., None], axis=2)[..., 0]
+            active = self._unsettled(moves, start, wants_blocked)
+            final = self._fixed_point(moves, pick, actions, start, active, need_masks=False)[2]
             valid = final == cand_a
         overridden = ~valid & (actions != STOP)
 
