@@ -1,0 +1,309 @@
+"""One page per results directory: figures, tables, configs and software versions.
+
+``write_report(RESULTS)`` (re)draws the curves and tables, then writes ``report.html`` (images
+embedded, so the file can be mailed or archived alone) and ``report.md`` (images linked
+relative to the results directory).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import importlib.metadata
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from agvmarl.experiments.plots import plot_results
+from agvmarl.experiments.runs import Run, find_runs, group_runs
+
+_VERSIONED = (
+    "agvmarl",
+    "numpy",
+    "torch",
+    "gymnasium",
+    "pettingzoo",
+    "matplotlib",
+    "pillow",
+    "pyyaml",
+    "ray",
+    "tensorboard",
+)
+
+
+def software_versions() -> dict[str, str]:
+    """Python, the platform, the git commit and the installed versions of the packages used.
+
+    Read from package metadata, so nothing heavy (torch) is imported.
+    """
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for name in _VERSIONED:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+    commit = _git_commit()
+    if commit:
+        out["git commit"] = commit
+    return out
+
+
+def _git_commit() -> str | None:
+    here = Path(__file__).resolve().parent
+    try:
+        proc = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if proc.returncode != 0:
+        return None
+    return proc.stdout.strip() + (" (modified)" if dirty.stdout.strip() else "")
+
+
+def _config_summary(group: Sequence[Run]) -> tuple[dict[str, Any], dict[str, list[Any]]]:
+    """The configuration shared by a group's runs, and the keys whose values differ."""
+    first = group[0].config
+    keys = sorted({k for r in group for k in r.config})
+    shared, varying = {}, {}
+    for key in keys:
+        values = [r.config.get(key) for r in group]
+        if all(v == values[0] for v in values):
+            shared[key] = first.get(key)
+        else:
+            varying[key] = values
+    return shared, varying
+
+
+def _states(runs: Sequence[Run]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in runs:
+        out[r.state] = out.get(r.state, 0) + 1
+    return out
+
+
+def _md_table_to_html(md: str) -> str:
+    """The Markdown pipe tables our plot module writes, as HTML (no Markdown dependency)."""
+    lines = [ln for ln in md.splitlines() if ln.strip()]
+    rows = [ln for ln in lines if ln.startswith("|")]
+    notes = [ln for ln in lines if not ln.startswith("|")]
+    if len(rows) < 2:
+        return "<p>" + html.escape(md) + "</p>"
+
+    def cells(line: str) -> list[str]:
+        return [c.strip() for c in line.strip().strip("|").split("|")]
+
+    def fmt(text: str) -> str:
+        text = html.escape(text)
+        if text.startswith("**") and text.endswith("**"):
+            return f"<b>{text[2:-2]}</b>"
+        return text
+
+    out = ["<table class='t'><thead><tr>"]
+    out += [f"<th>{fmt(c)}</th>" for c in cells(rows[0])]
+    out.append("</tr></thead><tbody>")
+    for line in rows[2:]:
+        out.append("<tr>" + "".join(f"<td>{fmt(c)}</td>" for c in cells(line)) + "</tr>")
+    out.append("</tbody></table>")
+    out += [f"<p class='note'>{html.escape(n)}</p>" for n in notes]
+    return "".join(out)
+
+
+def _img_tag(path: Path, alt: str) -> str:
+    mime = {".png": "image/png", ".gif": "image/gif", ".svg": "image/svg+xml"}[path.suffix]
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f"<img src='data:{mime};base64,{data}' alt='{html.escape(alt)}'>"
+
+
+_CSS = """
+body { font: 15px/1.45 system-ui, sans-serif; max-width: 1180px; margin: 24px auto;
+       padding: 0 16px; color: #222; }
+h1 { font-size: 24px; } h2 { font-size: 19px; margin-top: 32px; border-bottom: 1px solid #ddd; }
+img { max-width: 100%; } .warn { background: #fff3cd; border: 1px solid #e0c36a;
+padding: 8px 12px; } table.t { border-collapse: collapse; font-size: 13px; margin: 8px 0; }
+table.t th, table.t td { border: 1px solid #ddd; padding: 3px 7px; text-align: right; }
+table.t th:nth-child(-n+2), table.t td:nth-child(-n+2) { text-align: left; }
+.note { color: #555; font-size: 13px; } pre { background: #f6f6f6; padding: 8px;
+overflow-x: auto; font-size: 12px; } details { margin: 6px 0; }
+"""
+
+
+def write_report(
+    root: str | Path,
+    out_html: str | Path | None = None,
+    out_md: str | Path | None = None,
+    smooth: int = 1,
+    final_window: int = 5,
+) -> tuple[Path, Path]:
+    """Write the report of results directory ``root``; returns the HTML and Markdown paths."""
+    root = Path(root)
+    runs = find_runs(root)
+    plot_results(root, smooth=smooth, final_window=final_window)
+    out_html = Path(out_html) if out_html else root / "report.html"
+    out_md = Path(out_md) if out_md else root / "report.md"
+    figures, tables = root / "figures", root / "tables"
+    grouped = group_runs(runs)
+    versions = software_versions()
+    manifest_path = root / "sweep.yaml"
+    manifest = yaml.safe_load(manifest_path.read_text()) if manifest_path.is_file() else None
+    synthetic = any(r.synthetic for r in runs)
+    states = _states(runs)
+    unfinished = sum(n for s, n in states.items() if s != "finished")
+    title = f"agvmarl results: {root.resolve().name}"
+    h: list[str] = [
+        f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+        f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+    ]
+    md: list[str] = [f"# {title}", ""]
+    stamp = time.strftime("%Y-%m-%d %H:%M")
+    summary = (
+        f"{len(runs)} runs on {len(grouped)} layout(s) ("
+        + ", ".join(f"{n} {s}" for s, n in sorted(states.items()))
+        + f"); made {stamp}."
+    )
+    h.append(f"<p>{html.escape(summary)}</p>")
+    md += [summary, ""]
+    warnings = []
+    if synthetic:
+        warnings.append(
+            "These runs are SYNTHETIC (made-up curves from `agvmarl sweep "
+            "--synthetic`), for testing the pipeline: they are not results."
+        )
+    if unfinished:
+        warnings.append(f"{unfinished} run(s) did not finish; their curves end early.")
+    for w in warnings:
+        h.append(f"<p class='warn'>{html.escape(w)}</p>")
+        md += [f"> **Warning:** {w}", ""]
+
+    h.append(
+        "<h2>Learning curves</h2><p class='note'>Mean over seeds with a 95 % Student-t "
+        "confidence band at each training step (runs aligned on training_step); dashed: "
+        "planners, dotted: throughput bound, where available.</p>"
+    )
+    md += [
+        "## Learning curves",
+        "",
+        "Mean over seeds with a 95 % Student-t confidence band at each training step; "
+        "dashed: planners, dotted: throughput bound, where available.",
+        "",
+    ]
+    for layout in grouped:
+        png = figures / f"curves_{layout}.png"
+        if png.is_file():
+            h.append(f"<h3>{html.escape(layout)}</h3>" + _img_tag(png, f"curves {layout}"))
+            rel = png.relative_to(root)
+            md += [
+                f"### {layout}",
+                "",
+                f"![curves {layout}]({rel.as_posix()}) "
+                f"([SVG]({rel.with_suffix('.svg').as_posix()}))",
+                "",
+            ]
+
+    table_md = (tables / "final.md").read_text()
+    h.append(
+        "<h2>Final performance</h2>"
+        + _md_table_to_html(table_md)
+        + "<p class='note'>Also as <a href='tables/final.csv'>tables/final.csv</a> "
+        "(all metrics, with sd and n).</p>"
+    )
+    md += ["## Final performance", "", table_md, "All metrics: `tables/final.csv`.", ""]
+
+    heatmaps = sorted(figures.glob("heatmap*.png"))
+    if heatmaps:
+        h.append(
+            "<h2>Heat maps</h2><p class='note'>Cumulative visits over five 500-step "
+            "greedy episodes, one colour scale per figure.</p>"
+        )
+        md += ["## Heat maps", ""]
+        for p in heatmaps:
+            h.append(_img_tag(p, p.stem))
+            md += [f"![{p.stem}]({p.relative_to(root).as_posix()})", ""]
+    replays = sorted((root / "replays").glob("*.html")) + sorted((root / "replays").glob("*.gif"))
+    if replays:
+        h.append("<h2>Replays</h2><ul>")
+        md += ["## Replays", ""]
+        for p in replays:
+            rel = p.relative_to(root).as_posix()
+            h.append(f"<li><a href='{html.escape(rel)}'>{html.escape(rel)}</a></li>")
+            md.append(f"- [{rel}]({rel})")
+        h.append("</ul>")
+        md.append("")
+
+    h.append("<h2>Configurations</h2>")
+    md += ["## Configurations", ""]
+    if manifest:
+        text = yaml.safe_dump(manifest, sort_keys=False)
+        h.append(
+            f"<details open><summary>sweep.yaml</summary><pre>{html.escape(text)}</pre></details>"
+        )
+        md += ["`sweep.yaml`:", "", "```yaml", text.rstrip(), "```", ""]
+    for layout, by_algo in grouped.items():
+        for algo, group in by_algo.items():
+            shared, varying = _config_summary(group)
+            text = yaml.safe_dump(shared, sort_keys=False)
+            if varying:
+                text += "# differs between runs:\n" + yaml.safe_dump(
+                    {k: v for k, v in varying.items()}, sort_keys=False, default_flow_style=None
+                )
+            label = f"{layout} / {algo} ({len(group)} runs)"
+            h.append(
+                f"<details><summary>{html.escape(label)}</summary>"
+                f"<pre>{html.escape(text)}</pre></details>"
+            )
+            md += [
+                f"<details><summary>{label}</summary>",
+                "",
+                "```yaml",
+                text.rstrip(),
+                "```",
+                "</details>",
+                "",
+            ]
+
+    h.append("<h2>Software</h2><table class='t'>")
+    md += ["## Software", "", "| package | version |", "|---|---|"]
+    for name, version in versions.items():
+        h.append(f"<tr><td>{html.escape(name)}</td><td>{html.escape(version)}</td></tr>")
+        md.append(f"| {name} | {version} |")
+    h.append("</table>")
+    recorded = {
+        str(r.path.relative_to(root)): r.config["versions"]
+        for r in runs
+        if isinstance(r.config.get("versions"), dict)
+    }
+    if recorded:
+        first = next(iter(recorded.values()))
+        same = all(v == first for v in recorded.values())
+        text = yaml.safe_dump(first if same else recorded, sort_keys=False)
+        h.append(
+            "<p>Versions recorded by the runs themselves"
+            + (" (the same in all runs)" if same else "")
+            + f":</p><pre>"
+            f"{html.escape(text)}</pre>"
+        )
+        md += ["", "Versions recorded by the runs:", "", "```yaml", text.rstrip(), "```"]
+    h.append("</body></html>")
+    md.append("")
+    out_html.parent.mkdir(parents=True, exist_ok=True)
+    out_html.write_text("\n".join(h), encoding="utf-8")
+    out_md.write_text("\n".join(md), encoding="utf-8")
+    return out_html, out_md

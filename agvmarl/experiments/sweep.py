@@ -1,0 +1,552 @@
+"""Sweeps: the grid of (algorithm, layout, seed) runs, run locally or on a Ray cluster.
+
+Each run is one run directory ``OUT/runs/<layout>/<algo>/seed<k>/`` made by one call of
+:func:`run_one`, which shells out to the learners' ``agvmarl train`` (or the planners'
+``agvmarl baseline`` for algos named ``planner:NAME``). A run whose ``status.json`` says
+``finished`` is skipped; one that exists but did not finish is resumed (``--resume``). The
+backend only decides where ``run_one`` executes, so the results are the same either way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib.util
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field, replace
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from agvmarl.config import parse_override
+from agvmarl.errors import AgvmarlError, ConfigError
+from agvmarl.experiments.runs import read_status
+from agvmarl.sim.layout import load_layout
+
+LEARNER_ALGOS = ("qmix-local", "qmix", "vdn", "iql")
+PAPER_PLANNERS = ("greedy", "whca", "pibt")
+BACKENDS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep. Picklable, so it can travel to a worker process or a Ray node.
+
+    ``overrides`` are ``key=value`` strings for the train command's ``--set``; ``threads``
+    caps the BLAS/torch threads of the run (None: leave the environment as it is).
+    """
+
+    algo: str
+    layout: str
+    seed: int
+    run_dir: str
+    preset: str | None = None
+    overrides: tuple[str, ...] = ()
+    resume: bool = False
+    threads: int | None = None
+
+    @property
+    def is_planner(self) -> bool:
+        return self.algo.startswith("planner:")
+
+    @property
+    def name(self) -> str:
+        return f"{Path(self.layout).stem}/{self.algo}/seed{self.seed}"
+
+
+RunFn = Callable[[RunSpec], str]
+
+
+# ---------------------------------------------------------------------------- grid
+def parse_list(text: str, what: str) -> list[str]:
+    """``"a,b, c"`` → ``["a", "b", "c"]``; an empty list is a ConfigError."""
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise ConfigError(f"--{what}: empty list")
+    if len(set(items)) != len(items):
+        raise ConfigError(f"--{what}: {text!r} names something twice")
+    return items
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"5"`` → seeds 0…4; ``"0,3,7"`` → those; ``"2-4"`` → 2, 3, 4."""
+    text = text.strip()
+    try:
+        if text.isdigit():
+            count = int(text)
+            if count < 1:
+                raise ConfigError("--seeds: need at least one seed")
+            return list(range(count))
+        seeds: list[int] = []
+        for part in parse_list(text, "seeds"):
+            if "-" in part[1:]:
+                lo, hi = part.split("-", 1)
+                seeds.extend(range(int(lo), int(hi) + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError as exc:
+        raise ConfigError(f"--seeds: {text!r} is not a count, a list or a range of seeds") from exc
+    if len(set(seeds)) != len(seeds) or not seeds:
+        raise ConfigError(f"--seeds: {text!r} repeats a seed or is empty")
+    return seeds
+
+
+def _subcommand(name: str) -> argparse.ArgumentParser | None:
+    """The parser of ``agvmarl NAME`` if some layer registers it, else None."""
+    from agvmarl.cli import build_parser
+
+    try:
+        parser = build_parser()
+    except Exception:  # a broken layer must not break the sweep's own messages
+        return None
+    for action in parser._subparsers._group_actions if parser._subparsers else []:
+        choices = getattr(action, "choices", None) or {}
+        if name in choices:
+            return choices[name]
+    return None
+
+
+def _options(parser: argparse.ArgumentParser | None) -> dict[str, argparse.Action]:
+    return {} if parser is None else dict(parser._option_string_actions)
+
+
+def learner_algos() -> tuple[str, ...]:
+    """The algorithms ``agvmarl train --algo`` accepts, or the paper's four by default."""
+    action = _options(_subcommand("train")).get("--algo")
+    if action is not None and action.choices:
+        return tuple(action.choices)
+    return LEARNER_ALGOS
+
+
+def available_planners() -> tuple[str, ...]:
+    """Planner names offered by ``agvmarl.planners``; empty when it is absent."""
+    if importlib.util.find_spec("agvmarl.planners") is None:
+        return ()
+    action = _options(_subcommand("baseline")).get("--planner")
+    if action is not None and action.choices:
+        return tuple(action.choices)
+    try:
+        module = importlib.import_module("agvmarl.planners")
+    except ImportError:
+        return ()
+    for attr in ("PLANNERS", "PLANNER_NAMES", "NAMES"):
+        names = getattr(module, attr, None)
+        if names:
+            return tuple(names)
+    func = getattr(module, "available_planners", None)
+    return tuple(func()) if callable(func) else PAPER_PLANNERS
+
+
+def check_algos(algos: Sequence[str]) -> None:
+    """ConfigError for an algorithm or planner name nobody provides."""
+    known = learner_algos()
+    planners: tuple[str, ...] | None = None
+    for algo in algos:
+        if algo.startswith("planner:"):
+            if planners is None:
+                planners = available_planners()
+            name = algo.split(":", 1)[1]
+            if not planners:
+                raise ConfigError(f"{algo}: planners (agvmarl.planners) are not available")
+            if name not in planners:
+                raise ConfigError(f"unknown planner {name!r}; known: {', '.join(planners)}")
+        elif algo not in known:
+            raise ConfigError(f"unknown algo {algo!r}; known: {', '.join(known)} or planner:NAME")
+
+
+def algo_dirname(algo: str) -> str:
+    """Folder name of an algorithm: ``planner:pibt`` → ``planner-pibt`` (no colons in paths)."""
+    return algo.replace(":", "-")
+
+
+def build_grid(
+    algos: Sequence[str],
+    layouts: Sequence[str],
+    seeds: Sequence[int],
+    out: str | Path,
+    preset: str | None = None,
+    overrides: Sequence[str] = (),
+    threads: int | None = None,
+) -> list[RunSpec]:
+    """All runs of the grid, layouts outermost; validates layouts and ``--set`` syntax."""
+    for text in overrides:
+        parse_override(text)
+    for layout in layouts:
+        load_layout(layout)  # LayoutError (one line) for a bad name or file
+    root = Path(out).resolve()
+    specs = []
+    for layout in layouts:
+        lay_dir = Path(layout).stem if layout.endswith(".txt") else layout
+        for algo in algos:
+            for seed in seeds:
+                run_dir = root / "runs" / lay_dir / algo_dirname(algo) / f"seed{seed}"
+                specs.append(
+                    RunSpec(
+                        algo,
+                        layout,
+                        int(seed),
+                        str(run_dir),
+                        preset,
+                        tuple(overrides),
+                        False,
+                        threads,
+                    )
+                )
+    return specs
+
+
+def run_state(run_dir: str | Path) -> str:
+    """``finished`` (skip), ``resume`` (started, not finished) or ``new``."""
+    run_dir = Path(run_dir)
+    state = read_status(run_dir).get("state")
+    if state == "finished":
+        return "finished"
+    # "running" here means a run that died without saying so (or runs now elsewhere: the
+    # per-run lock in run_one guards against that).
+    if state is not None or (run_dir / "config.yaml").is_file():
+        return "resume"
+    return "new"
+
+
+def plan(specs: Sequence[RunSpec]) -> tuple[list[RunSpec], list[RunSpec]]:
+    """``(to_run, skipped)``: finished runs are skipped, started ones marked for resuming."""
+    todo, skipped = [], []
+    for spec in specs:
+        state = run_state(spec.run_dir)
+        if state == "finished":
+            skipped.append(spec)
+        else:
+            todo.append(replace(spec, resume=state == "resume"))
+    return todo, skipped
+
+
+# ---------------------------------------------------------------------------- one run
+def _command_argv(spec: RunSpec) -> list[str]:
+    """``agvmarl train …`` (or ``baseline …``) arguments for ``spec``.
+
+    The options are taken from the command's own parser, so this follows whatever the
+    learners and planners offer: a value goes to its own flag (``--algo``, ``--layout``,
+    ``--seed``, ``--preset``) when the command has it, otherwise through ``--set key=value``.
+    """
+    command = "baseline" if spec.is_planner else "train"
+    parser = _subcommand(command)
+    if parser is None:
+        package = "agvmarl.planners" if spec.is_planner else "agvmarl.learn"
+        raise AgvmarlError(
+            f"`agvmarl {command}` is not available: {package} does not "
+            "register it in agvmarl/cli.py COMMAND_MODULES"
+        )
+    options = _options(parser)
+    argv = [command]
+
+    def put(key: str, value: Any, flags: Sequence[str]) -> None:
+        for flag in flags:
+            action = options.get(flag)
+            if action is None:
+                continue
+            if action.choices and value not in action.choices:
+                raise ConfigError(
+                    f"agvmarl {command} {flag}: {value!r} is not one of "
+                    f"{', '.join(map(str, action.choices))}"
+                )
+            argv.extend([flag, str(value)])
+            return
+        if "--set" not in options:
+            raise AgvmarlError(
+                f"agvmarl {command} has no option for {key} (no {flags[0]}, no --set)"
+            )
+        argv.extend(["--set", f"{key}={value}"])
+
+    if spec.is_planner:
+        put("planner", spec.algo.split(":", 1)[1], ["--planner"])
+    else:
+        put("algo", spec.algo, ["--algo"])
+    put("layout", spec.layout, ["--layout"])
+    put("seed", spec.seed, ["--seed"])
+    if spec.preset:
+        put("preset", spec.preset, ["--preset"])
+    for text in spec.overrides:
+        if "--set" not in options:
+            raise AgvmarlError(f"agvmarl {command} has no --set for {text!r}")
+        argv.extend(["--set", text])
+    out_flag = next((f for f in ("--out", "--run-dir", "--output") if f in options), None)
+    if out_flag is None:
+        raise AgvmarlError(f"agvmarl {command} has no --out option")
+    argv.extend([out_flag, spec.run_dir])
+    if spec.resume:
+        if "--resume" in options:
+            argv.append("--resume")
+        else:
+            print(
+                f"agvmarl: warning: {spec.name}: `agvmarl {command}` has no --resume; "
+                "running it again",
+                file=sys.stderr,
+            )
+    return argv
+
+
+@contextlib.contextmanager
+def _run_lock(run_dir: Path) -> Iterator[None]:
+    """An exclusive lock on the run directory, so two sweeps never run the same run."""
+    import fcntl
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with (run_dir / ".sweep.lock").open("w") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            raise AgvmarlError(f"{run_dir}: another process is running this run") from exc
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def require_backends(specs: Sequence[RunSpec]) -> None:
+    """Fail early, with one line, when the learners or planners a grid needs are absent."""
+    if any(not s.is_planner for s in specs) and importlib.util.find_spec("agvmarl.learn") is None:
+        raise AgvmarlError(
+            "training needs the learners (agvmarl.learn), which are not in this "
+            "checkout; try `--synthetic` to test the pipeline"
+        )
+    if any(s.is_planner for s in specs) and importlib.util.find_spec("agvmarl.planners") is None:
+        raise AgvmarlError("planner:NAME runs need agvmarl.planners, which is not in this checkout")
+    for command, needed in (
+        ("train", any(not s.is_planner for s in specs)),
+        ("baseline", any(s.is_planner for s in specs)),
+    ):
+        if needed and _subcommand(command) is None:
+            raise AgvmarlError(
+                f"`agvmarl {command}` is not registered (agvmarl/cli.py COMMAND_MODULES)"
+            )
+
+
+def run_one(spec: RunSpec) -> str:
+    """Train (or evaluate a planner for) one run; returns its final ``status.json`` state.
+
+    Shells out to ``python -m agvmarl.cli train …`` so each run has its own process (torch
+    state, memory) wherever it executes; the output goes to ``RUN/sweep.log``.
+    """
+    run_dir = Path(spec.run_dir)
+    argv = _command_argv(spec)
+    env = dict(os.environ)
+    if spec.threads:
+        for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            env.setdefault(var, str(spec.threads))
+    with _run_lock(run_dir):
+        log_path = run_dir / "sweep.log"
+        with log_path.open("a") as log:
+            log.write(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} agvmarl {' '.join(argv)}\n")
+            log.flush()
+            proc = subprocess.run(
+                [sys.executable, "-m", "agvmarl.cli", *argv],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=env,
+                check=False,
+            )
+    if proc.returncode != 0:
+        tail = log_path.read_text(errors="replace").strip().splitlines()[-1:]
+        raise AgvmarlError(
+            f"{spec.name}: agvmarl {argv[0]} exited with {proc.returncode}"
+            + (f": {tail[0]}" if tail else "")
+            + f" (see {log_path})"
+        )
+    return str(read_status(run_dir).get("state", "unknown"))
+
+
+# ---------------------------------------------------------------------------- many runs
+@dataclass
+class SweepReport:
+    """What a sweep did: runs executed (with their final state), skipped and failed."""
+
+    ran: list[tuple[RunSpec, str]] = field(default_factory=list)
+    skipped: list[RunSpec] = field(default_factory=list)
+    failed: list[tuple[RunSpec, str]] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and all(state == "finished" for _, state in self.ran)
+
+
+def _call(run_fn: RunFn, spec: RunSpec) -> str:
+    return run_fn(spec)
+
+
+def run_sweep(
+    specs: Sequence[RunSpec],
+    run_fn: RunFn = run_one,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    cpus_per_run: float = 1.0,
+    log: Callable[[str], None] | None = print,
+) -> SweepReport:
+    """Run every unfinished spec with ``run_fn`` (one call per run) and report.
+
+    ``backend="local"``: ``workers`` worker processes on this machine (in this process when
+    1). ``backend="ray"``: Ray tasks of ``cpus_per_run`` CPUs on the cluster at ``address``
+    (a local Ray instance with ``workers`` CPUs when None, or the one already initialised);
+    the run directories must then be on a file system every node sees. A failed run is
+    reported and the others go on.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    say = log or (lambda _msg: None)
+    todo, skipped = plan(specs)
+    report = SweepReport(skipped=skipped)
+    for spec in skipped:
+        say(f"skip   {spec.name} (finished)")
+    total, count = len(todo), 0
+    start = {spec.run_dir: time.monotonic() for spec in todo}
+
+    def done(spec: RunSpec, state: str | None, error: str | None) -> None:
+        nonlocal count
+        count += 1
+        minutes = (time.monotonic() - start[spec.run_dir]) / 60
+        if error is None:
+            report.ran.append((spec, str(state)))
+            say(f"[{count}/{total}] {spec.name}: {state} ({minutes:.1f} min)")
+        else:
+            report.failed.append((spec, error))
+            say(f"[{count}/{total}] {spec.name}: FAILED: {error}")
+
+    for spec in todo:
+        if spec.resume:
+            say(f"resume {spec.name}")
+    if not todo:
+        return report
+    if backend == "ray":
+        _run_ray(todo, run_fn, workers, address, cpus_per_run, done)
+    elif workers == 1:
+        for spec in todo:
+            start[spec.run_dir] = time.monotonic()
+            try:
+                state = run_fn(spec)
+            except (AgvmarlError, OSError, subprocess.SubprocessError) as exc:
+                done(spec, None, str(exc))
+            else:
+                done(spec, state, None)
+    else:
+        _run_pool(todo, run_fn, workers, done)
+    return report
+
+
+def _run_pool(
+    todo: Sequence[RunSpec],
+    run_fn: RunFn,
+    workers: int,
+    done: Callable[[RunSpec, str | None, str | None], None],
+) -> None:
+    # "spawn": workers start clean (no inherited locks or threads), the same on every OS.
+    with ProcessPoolExecutor(
+        max_workers=min(workers, len(todo)), mp_context=get_context("spawn")
+    ) as pool:
+        pending: dict[Future[str], RunSpec] = {pool.submit(_call, run_fn, s): s for s in todo}
+        try:
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    spec = pending.pop(fut)
+                    try:
+                        done(spec, fut.result(), None)
+                    except Exception as exc:  # a worker's failure is that run's failure
+                        done(spec, None, f"{type(exc).__name__}: {exc}")
+        except KeyboardInterrupt:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+def _run_ray(
+    todo: Sequence[RunSpec],
+    run_fn: RunFn,
+    workers: int,
+    address: str | None,
+    cpus_per_run: float,
+    done: Callable[[RunSpec, str | None, str | None], None],
+) -> None:
+    try:
+        import ray
+    except ImportError as exc:
+        raise AgvmarlError("--backend ray needs Ray: pip install 'agvmarl[ray]'") from exc
+    started = False
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        task = ray.remote(num_cpus=cpus_per_run, max_retries=0)(_call)
+        pending = {task.remote(run_fn, spec): spec for spec in todo}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                spec = pending.pop(ref)
+                try:
+                    done(spec, ray.get(ref), None)
+                except Exception as exc:  # RayTaskError wraps the run's own error
+                    cause = getattr(exc, "cause", None) or exc
+                    done(spec, None, f"{type(cause).__name__}: {cause}")
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ---------------------------------------------------------------------------- manifest
+def write_manifest(
+    out: str | Path,
+    algos: Sequence[str],
+    layouts: Sequence[str],
+    seeds: Sequence[int],
+    preset: str | None,
+    overrides: Sequence[str],
+    synthetic: bool = False,
+) -> Path:
+    """Record the sweep in ``OUT/sweep.yaml``; the grid may grow, the configuration may not.
+
+    Re-running into the same folder with another preset or other ``--set`` values would mix
+    configurations in one figure, so that is a ConfigError.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "sweep.yaml"
+    old: dict[str, Any] = {}
+    if path.is_file():
+        old = yaml.safe_load(path.read_text()) or {}
+        for key, new in (
+            ("preset", preset),
+            ("overrides", list(overrides)),
+            ("synthetic", synthetic),
+        ):
+            if old.get(key) != new:
+                raise ConfigError(
+                    f"{out} was swept with {key}={old.get(key)!r}, not {new!r}; "
+                    "use another --out to compare configurations"
+                )
+
+    def union(key: str, new: Sequence[Any]) -> list[Any]:
+        items = list(old.get(key, []))
+        return items + [x for x in new if x not in items]
+
+    data = {
+        "algos": union("algos", algos),
+        "layouts": union("layouts", layouts),
+        "seeds": union("seeds", list(seeds)),
+        "preset": preset,
+        "overrides": list(overrides),
+        "synthetic": synthetic,
+        "created": old.get("created", time.strftime("%Y-%m-%dT%H:%M:%S")),
+        "updated": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
