@@ -69,11 +69,11 @@ def _load_policy(run_dir: Path, device: str) -> Policy:
 
     try:
         return load_policy(run_dir, device=device)
-    except ModuleNotFoundError as exc:
-        missing = exc.name or "a module"
+    except ImportError as exc:  # the learners or planners are not (fully) there yet
+        missing = getattr(exc, "name", None) or "agvmarl.learn / agvmarl.planners"
         raise AgvmarlError(
-            f"{run_dir}: loading its policy needs {missing}, which is not installed in this "
-            "checkout"
+            f"{run_dir}: loading its policy needs {missing}, which is not available in this "
+            f"checkout ({exc})"
         ) from exc
 
 

@@ -122,7 +122,13 @@ def learner_algos() -> tuple[str, ...]:
     action = _options(_subcommand("train")).get("--algo")
     if action is not None and action.choices:
         return tuple(action.choices)
-    return LEARNER_ALGOS
+    try:  # the learners name their algorithms by preset files
+        from agvmarl.learn.config import preset_names
+
+        algos = tuple(preset_names()[0])
+    except Exception:  # absent or half-built learners: the paper's four
+        return LEARNER_ALGOS
+    return algos or LEARNER_ALGOS
 
 
 def available_planners() -> tuple[str, ...]:

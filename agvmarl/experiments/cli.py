@@ -1,0 +1,355 @@
+"""Subcommands of the experiment layer: sweep, reproduce, plot, heatmap, watch, report."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from agvmarl.errors import AgvmarlError, ConfigError
+
+DEFAULT_ALGOS = "qmix-local,qmix,vdn,iql"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the experiment subcommands to the ``agvmarl`` parser."""
+    p = sub.add_parser(
+        "sweep",
+        help="train a grid of (algo, layout, seed) runs",
+        description="Train every (algo, layout, seed) of a grid into "
+        "OUT/runs/<layout>/<algo>/seed<k>/; finished runs are skipped, "
+        "interrupted ones resumed.",
+    )
+    _grid_args(p)
+    p.add_argument(
+        "--algos",
+        default=DEFAULT_ALGOS,
+        help=f"comma-separated; planners as planner:NAME (default {DEFAULT_ALGOS})",
+    )
+    p.add_argument("--layouts", default="small,large", help="comma-separated layout names/files")
+    p.add_argument("--seeds", default="5", help="a count (5: seeds 0-4), a list or a range")
+    p.add_argument("--out", required=True, help="results directory")
+    p.add_argument("--preset", default=None, help="run preset of the learners (paper, quick)")
+    p.add_argument("--dry-run", action="store_true", help="print the plan and run nothing")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser(
+        "reproduce",
+        help="the paper's experiments: sweep, curves, heat maps, a replay and the report",
+    )
+    _grid_args(p)
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="small layout, 2 seeds, preset quick: minutes instead of days",
+    )
+    p.add_argument(
+        "--out", default=None, help="results directory (default results/paper or results/quick)"
+    )
+    p.add_argument("--no-planners", action="store_true", help="leave the planner baselines out")
+    p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("plot", help="learning curves with 95%% CI and final-performance tables")
+    p.add_argument("results", help="results directory (folder with run directories below it)")
+    p.add_argument("--out", default=None, help="figure folder (default RESULTS/figures)")
+    p.add_argument("--smooth", type=int, default=1, help="moving average over N evaluations")
+    p.add_argument(
+        "--final-window",
+        type=int,
+        default=5,
+        help="evaluations averaged for a run's final performance (default 5)",
+    )
+    p.add_argument("--format", default="png,svg", help="figure formats (default png,svg)")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("heatmap", help="cumulative visits of greedy episodes, runs side by side")
+    p.add_argument("runs", nargs="*", metavar="RUN", help="run directories")
+    _source_args(p, multiple=True)
+    p.add_argument("--out", default="heatmap.png", help="figure file (.png, .svg, .pdf)")
+    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0, help="episodes use seeds SEED, SEED+1, …")
+    p.add_argument("--steps", type=int, default=500, help="steps per episode (default 500)")
+    p.add_argument("--scale", choices=("linear", "sqrt", "log"), default="sqrt")
+    p.set_defaults(func=cmd_heatmap)
+
+    p = sub.add_parser("watch", help="replay one greedy episode as a GIF and/or an HTML page")
+    p.add_argument("run", nargs="?", metavar="RUN", help="run directory")
+    _source_args(p, multiple=False)
+    p.add_argument("--gif", default=None, help="write an animated GIF here")
+    p.add_argument("--html", default=None, help="write a self-contained HTML player here")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=500, help="episode length (default 500)")
+    p.add_argument("--fps", type=float, default=10.0, help="GIF frames per second")
+    p.add_argument("--every", type=int, default=1, help="GIF: keep every N-th step")
+    p.add_argument("--cell", type=int, default=24, help="GIF: pixels per cell")
+    p.set_defaults(func=cmd_watch)
+
+    p = sub.add_parser("report", help="HTML and Markdown report of a results directory")
+    p.add_argument("results", help="results directory")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="HTML file (default RESULTS/report.html; the Markdown goes beside it)",
+    )
+    p.add_argument("--smooth", type=int, default=1)
+    p.add_argument("--final-window", type=int, default=5)
+    p.set_defaults(func=cmd_report)
+
+
+def _grid_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="learner option for every run, e.g. --set total_steps=500",
+    )
+    p.add_argument("--workers", type=int, default=1, help="runs at once (default 1)")
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local worker processes or a Ray cluster",
+    )
+    p.add_argument("--address", default=None, help="Ray cluster address (e.g. auto)")
+    p.add_argument("--cpus-per-run", type=float, default=1.0, help="Ray CPUs per run")
+    p.add_argument(
+        "--synthetic",
+        action="store_true",
+        help="write made-up curves instead of training (to test the pipeline)",
+    )
+
+
+def _source_args(p: argparse.ArgumentParser, multiple: bool) -> None:
+    if multiple:
+        p.add_argument(
+            "--planner",
+            action="append",
+            default=[],
+            metavar="NAME",
+            help="also a classical planner (repeatable)",
+        )
+    else:
+        p.add_argument(
+            "--planner", default=None, metavar="NAME", help="a classical planner instead of RUN"
+        )
+    p.add_argument(
+        "--random",
+        action="store_true",
+        help="random valid actions" + (" too" if multiple else " instead of RUN"),
+    )
+    p.add_argument(
+        "--layout",
+        default=None,
+        help="layout for --planner/--random (default: the runs' layout, or small)",
+    )
+    p.add_argument("--device", default="cpu", help="torch device for learned policies")
+
+
+# ---------------------------------------------------------------------------- sweep
+def _threads(workers: int) -> int:
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+
+def _run_grid(
+    out: Path,
+    algos: list[str],
+    layouts: list[str],
+    seeds: list[int],
+    preset: str | None,
+    args: argparse.Namespace,
+    dry_run: bool = False,
+) -> int:
+    from agvmarl.experiments import sweep
+
+    run_fn = sweep.run_one
+    if args.synthetic:
+        from agvmarl.experiments.synthetic import synthetic_run_fn
+
+        run_fn = synthetic_run_fn
+    else:
+        sweep.check_algos(algos)
+    specs = sweep.build_grid(
+        algos, layouts, seeds, out, preset, args.overrides, threads=_threads(args.workers)
+    )
+    if dry_run:
+        todo, skipped = sweep.plan(specs)
+        for spec in skipped:
+            print(f"skip   {spec.name} (finished)")
+        for spec in todo:
+            print(f"{'resume' if spec.resume else 'run   '} {spec.name} -> {spec.run_dir}")
+        print(f"{len(todo)} to run, {len(skipped)} finished")
+        return 0
+    if not args.synthetic:
+        sweep.require_backends(specs)
+    sweep.write_manifest(out, algos, layouts, seeds, preset, args.overrides, args.synthetic)
+    report = sweep.run_sweep(
+        specs,
+        run_fn,
+        workers=args.workers,
+        backend=args.backend,
+        address=args.address,
+        cpus_per_run=args.cpus_per_run,
+    )
+    print(
+        f"{len(report.ran)} ran, {len(report.skipped)} skipped (finished), "
+        f"{len(report.failed)} failed; results in {out}"
+    )
+    for spec, message in report.failed:
+        print(f"agvmarl: error: {spec.name}: {message}", file=sys.stderr)
+    unfinished = [spec.name for spec, state in report.ran if state != "finished"]
+    if unfinished:
+        print(
+            f"agvmarl: warning: not finished: {', '.join(unfinished)} (run again to resume)",
+            file=sys.stderr,
+        )
+    return 0 if report.ok else 1
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from agvmarl.experiments import sweep
+
+    algos = sweep.parse_list(args.algos, "algos")
+    layouts = sweep.parse_list(args.layouts, "layouts")
+    seeds = sweep.parse_seeds(args.seeds)
+    return _run_grid(Path(args.out), algos, layouts, seeds, args.preset, args, args.dry_run)
+
+
+def paper_grid(
+    quick: bool, planners: bool = True, synthetic: bool = False
+) -> tuple[list[str], list[str], list[int], str]:
+    """``(algos, layouts, seeds, preset)`` of ``agvmarl reproduce`` (``--quick``: minutes)."""
+    from agvmarl.experiments.sweep import LEARNER_ALGOS, PAPER_PLANNERS, available_planners
+
+    algos = list(LEARNER_ALGOS)
+    if planners:
+        offered = PAPER_PLANNERS if synthetic else available_planners()
+        algos += [f"planner:{n}" for n in PAPER_PLANNERS if n in offered]
+    if quick:
+        return algos, ["small"], [0, 1], "quick"
+    return algos, ["small", "large"], [0, 1, 2, 3, 4], "paper"
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from agvmarl.experiments import heatmap, replay, sources
+    from agvmarl.experiments.report import write_report
+    from agvmarl.experiments.sweep import algo_dirname
+
+    algos, layouts, seeds, preset = paper_grid(args.quick, not args.no_planners, args.synthetic)
+    out = Path(args.out or ("results/quick" if args.quick else "results/paper"))
+    print(
+        f"reproduce: {', '.join(algos)} on {', '.join(layouts)}, seeds "
+        f"{seeds[0]}-{seeds[-1]}, preset {preset} -> {out}"
+    )
+    status = _run_grid(out, algos, layouts, seeds, preset, args)
+    from agvmarl.experiments.plots import plot_results
+
+    for path in plot_results(out):
+        print(f"wrote {path}")
+    # The paper's Fig. 5: its algorithm against IQL on the large layout (small when quick).
+    layout = layouts[-1]
+    pick = [
+        out / "runs" / layout / algo_dirname(a) / f"seed{seeds[0]}" for a in ("qmix-local", "iql")
+    ]
+    try:
+        chosen = [sources.from_run(p) for p in pick if (p / "config.yaml").is_file()]
+        if chosen:
+            fig, _ = heatmap.heatmaps(chosen, out / "figures" / f"heatmap_{layout}.png")
+            print(f"wrote {fig}")
+            rec = replay.record(chosen[0], seed=0)
+            stem = out / "replays" / f"{layout}_{algo_dirname('qmix-local')}_seed{seeds[0]}"
+            print(f"wrote {replay.write_gif(rec, stem.with_suffix('.gif'), every=2, fps=15)}")
+            print(f"wrote {replay.write_html(rec, stem.with_suffix('.html'))}")
+    except AgvmarlError as exc:
+        print(f"agvmarl: warning: no heat map / replay: {exc}", file=sys.stderr)
+        status = status or 1
+    html_path, md_path = write_report(out)
+    print(f"wrote {html_path}\nwrote {md_path}")
+    return status
+
+
+# ---------------------------------------------------------------------------- figures
+def cmd_plot(args: argparse.Namespace) -> int:
+    from agvmarl.experiments.plots import plot_results
+
+    formats = [f.strip().lower() for f in args.format.split(",") if f.strip()]
+    bad = [f for f in formats if f not in ("png", "svg", "pdf")]
+    if bad or not formats:
+        raise ConfigError(f"--format: {args.format!r}; choose from png, svg, pdf")
+    if args.smooth < 1 or args.final_window < 1:
+        raise ConfigError("--smooth and --final-window must be >= 1")
+    for path in plot_results(
+        args.results, args.out, formats=formats, smooth=args.smooth, final_window=args.final_window
+    ):
+        print(f"wrote {path}")
+    return 0
+
+
+def _sources(args: argparse.Namespace, run_specs: list[str]) -> list:
+    from agvmarl.experiments import sources
+
+    found = [sources.resolve(r, device=args.device) for r in run_specs]
+    layout = args.layout or (found[0].layout_ref if found else "small")
+    planners = (
+        args.planner if isinstance(args.planner, list) else ([args.planner] if args.planner else [])
+    )
+    ref_config = found[0].config if found else None
+    found += [sources.from_planner(n, layout, ref_config) for n in planners]
+    if args.random:
+        found.append(sources.from_random(layout, ref_config, seed=getattr(args, "seed", 0)))
+    return found
+
+
+def cmd_heatmap(args: argparse.Namespace) -> int:
+    from agvmarl.experiments.heatmap import heatmaps
+
+    if args.episodes < 1 or args.steps < 1:
+        raise ConfigError("--episodes and --steps must be >= 1")
+    chosen = _sources(args, args.runs)
+    if not chosen:
+        raise AgvmarlError("heatmap needs at least one RUN, --planner NAME or --random")
+    path, maps = heatmaps(chosen, args.out, args.episodes, args.seed, args.steps, args.scale)
+    for m in maps:
+        print(
+            f"{m.label}: {m.visits.sum():.0f} visits, "
+            f"{m.metrics.get('deliveries', float('nan')):.1f} deliveries per episode"
+        )
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    from agvmarl.experiments import replay
+
+    given = sum([args.run is not None, args.planner is not None, bool(args.random)])
+    if given != 1:
+        raise AgvmarlError("watch needs exactly one of RUN, --planner NAME, --random")
+    if not args.gif and not args.html:
+        raise AgvmarlError("watch needs --gif FILE and/or --html FILE")
+    if args.steps < 1 or args.every < 1 or args.fps <= 0 or args.cell < 4:
+        raise ConfigError("--steps, --every must be >= 1, --fps > 0, --cell >= 4")
+    (source,) = _sources(args, [args.run] if args.run else [])
+    rec = replay.record(source, seed=args.seed, steps=args.steps)
+    last = rec.frames[-1]["metrics"]
+    print(
+        f"{source.label}: {len(rec.frames) - 1} steps, {last.get('deliveries', 0):.0f} deliveries"
+    )
+    if args.gif:
+        print(f"wrote {replay.write_gif(rec, args.gif, args.fps, args.cell, args.every)}")
+    if args.html:
+        print(f"wrote {replay.write_html(rec, args.html)}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from agvmarl.experiments.report import write_report
+
+    out_html = Path(args.out) if args.out else None
+    out_md = out_html.with_suffix(".md") if out_html else None
+    html_path, md_path = write_report(
+        args.results, out_html, out_md, args.smooth, args.final_window
+    )
+    print(f"wrote {html_path}\nwrote {md_path}")
+    return 0
