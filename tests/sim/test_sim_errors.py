@@ -1,0 +1,153 @@
+"""Bad layouts raise LayoutError naming file, row and column; bad options raise ConfigError
+with a one-line message naming the option (SPEC §1)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from agvmarl.errors import AgvmarlError, ConfigError, LayoutError
+from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.core import WarehouseBatch
+from agvmarl.sim.layout import generate_layout, load_layout, parse_layout
+
+GOOD = "C.so\n..s.\n.E..\n.P##\n"
+
+# name -> (layout text, row, col) of the first problem; None where it has no cell.
+BAD = {
+    "ragged rows": ("C.so\n..s\n.E..\n.P##\n", 2, 4),
+    "unknown character": ("C.so\n..x.\n.E..\n.P##\n", 2, 3),
+    "E without P": ("C.so\n..sE\n.E..\n.P##\n", 2, 4),
+    "E touching two P": ("C.so\n..s.\n....\nPEP#\n", 4, 2),
+    "P without E": ("C.so\n..s.\n.E..\n.P#P\n", 4, 4),
+    "unreachable cell": ("C.so\n..s.\n.E.#\n.P#.\n", 4, 4),
+    "unreachable storage": ("C.so\n..s#\n.E#s\n.P##\n", 3, 4),
+    "no empty storage": ("C.ss\n..s.\n.E..\n.P##\n", None, None),
+    "no shelves": ("C.oo\n..o.\n.E..\n.P##\n", None, None),
+    "no charger": ("..so\n..s.\n.E..\n.P##\n", None, None),
+    "no picking station": ("C.so\n..s.\n....\n..##\n", None, None),
+    "empty file": ("\n\n", None, None),
+}
+
+
+def _write(tmp_path: Path, text: str) -> str:
+    path = tmp_path / "bad_layout.txt"
+    path.write_text(text)
+    return str(path)
+
+
+def test_good_layout_loads(tmp_path: Path) -> None:
+    layout = load_layout(_write(tmp_path, GOOD))
+    assert (layout.rows, layout.cols, layout.n_stations, layout.n_chargers) == (4, 4, 1, 1)
+    WarehouseBatch(layout).reset(seed=0)
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_layout_names_file_row_col(tmp_path: Path, case: str) -> None:
+    text, row, col = BAD[case]
+    path = _write(tmp_path, text)
+    with pytest.raises(LayoutError) as info:
+        load_layout(path)
+    err = info.value
+    message = str(err)
+    assert "\n" not in message
+    assert err.source == path and message.startswith(path)
+    assert (err.row, err.col) == (row, col), message
+    if row is not None:
+        assert message.startswith(f"{path}:{row}:{col}:"), message
+    assert isinstance(err, AgvmarlError)
+
+
+def test_more_agvs_than_chargers(tmp_path: Path) -> None:
+    path = _write(tmp_path, GOOD)
+    with pytest.raises(LayoutError, match="charging") as info:
+        WarehouseBatch(path, n_agents=2)
+    assert str(info.value).startswith(path)
+
+
+def test_layout_larger_than_state_grid(tmp_path: Path) -> None:
+    path = _write(tmp_path, GOOD)
+    with pytest.raises(LayoutError, match="state") as info:
+        WarehouseBatch(path, state_size=3)
+    assert str(info.value).startswith(path)
+    big = generate_layout(block_rows=6, block_cols=2)  # 21 rows > 20
+    with pytest.raises(LayoutError, match="state"):
+        WarehouseBatch(big)
+    WarehouseBatch(big, state_size=21)
+
+
+def test_missing_layout_file(tmp_path: Path) -> None:
+    with pytest.raises(LayoutError, match="no such layout"):
+        load_layout(str(tmp_path / "nope.txt"))
+
+
+def test_parse_layout_names_the_source() -> None:
+    with pytest.raises(LayoutError) as info:
+        parse_layout("C.so\n..x.\n.E..\n.P##\n", name="inline")
+    assert str(info.value).startswith("inline:2:3:")
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"block_rows": 0},
+        {"stations": 0},
+        {"empty_fraction": 1.0},
+        {"chargers": 99},
+        {"stations": 9},
+    ],
+)
+def test_generate_layout_rejects_bad_parameters(kwargs: dict) -> None:
+    with pytest.raises(LayoutError):
+        generate_layout(**kwargs)
+
+
+# ---------------------------------------------------------------------- options
+BAD_OPTIONS = [
+    ("bogus_option", 1),
+    ("pick_steps", -1),
+    ("max_steps", 0),
+    ("max_steps", "ten"),
+    ("n_agents", 0),
+    ("station_capacity", 0),
+    ("view_size", 4),
+    ("state_size", 0),
+    ("agent_order", "sideways"),
+    ("idle", "nap"),
+    ("distance", "euclid"),
+    ("state", "pixels"),
+]
+
+
+@pytest.mark.parametrize(("key", "value"), BAD_OPTIONS)
+def test_bad_option_raises_config_error_naming_it(key: str, value: object) -> None:
+    with pytest.raises(ConfigError) as info:
+        WarehouseBatch("small", **{key: value})
+    message = str(info.value)
+    assert key in message and "\n" not in message
+
+
+# The same bad values straight into the dataclass (type coercion is from_mapping's job).
+RANGE_OPTIONS = [kv for kv in BAD_OPTIONS if kv not in (("bogus_option", 1), ("max_steps", "ten"))]
+
+
+@pytest.mark.parametrize(("key", "value"), RANGE_OPTIONS)
+def test_config_validates_on_construction(key: str, value: object) -> None:
+    with pytest.raises(ConfigError, match=key):
+        WarehouseConfig(**{key: value})
+
+
+def test_num_envs_must_be_positive() -> None:
+    with pytest.raises(ConfigError, match="num_envs"):
+        WarehouseBatch("small", num_envs=0)
+
+
+def test_step_rejects_malformed_actions() -> None:
+    core = WarehouseBatch("small", num_envs=2)
+    n = core.n_agents
+    for bad in ([[0] * n], [[5] * n] * 2, [[-1] * n] * 2, [[0.5] * n] * 2):
+        with pytest.raises(ValueError):
+            core.step(bad)
+    with pytest.raises(ValueError):
+        core.step([[0] * n] * 2, order=[[0] * n] * 2)  # not a permutation
