@@ -1,0 +1,108 @@
+import csv
+import sys
+import types
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from agvmarl.experiments import plots
+from agvmarl.experiments.runs import find_runs, group_runs, read_run
+
+from .conftest import write_run
+
+
+def test_curves_and_tables_from_run_dirs(results_dir, tmp_path):
+    written = plots.plot_results(results_dir, out_dir=tmp_path / "fig", tables_dir=tmp_path / "tab")
+    names = sorted(p.name for p in written)
+    assert names == sorted(
+        [
+            "curves_small.png",
+            "curves_small.svg",
+            "curves_large.png",
+            "curves_large.svg",
+            "curves.png",
+            "curves.svg",
+            "final.md",
+            "final.csv",
+        ]
+    )
+    with Image.open(tmp_path / "fig" / "curves.png") as im:
+        assert im.size[0] > 1500 and im.size[1] > 700  # 200 dpi, 3 panels × 2 layouts
+    svg = (tmp_path / "fig" / "curves_small.svg").read_text()
+    assert svg.lstrip().startswith("<?xml") and "<svg" in svg
+    md = (tmp_path / "tab" / "final.md").read_text()
+    assert "| small | qmix-local | 3 | 500 |" in md
+    assert "planner:pibt" in md and "±" in md and "IQM" in md
+    with (tmp_path / "tab" / "final.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 8
+    row = next(r for r in rows if r["layout"] == "large" and r["algo"] == "iql")
+    runs = group_runs(find_runs(results_dir))["large"]["iql"]
+    finals = [r.metrics["deliveries"][-5:].mean() for r in runs]
+    assert float(row["deliveries_mean"]) == pytest.approx(np.mean(finals))
+    half = 4.302653 * np.std(finals, ddof=1) / np.sqrt(3)  # t_{0.975,2}
+    assert float(row["deliveries_ci95"]) == pytest.approx(half, rel=1e-5)
+    assert row["deliveries_n"] == "3"
+
+
+def test_runs_on_different_eval_grids_align_on_training_step(tmp_path):
+    a = write_run(
+        tmp_path / "a",
+        {"algo": "iql", "layout": "small", "seed": 0},
+        [{"training_step": s, "episode_reward": s / 10} for s in (0, 10, 20, 30)],
+    )
+    b = write_run(
+        tmp_path / "b",
+        {"algo": "iql", "layout": "small", "seed": 1},
+        [{"training_step": s, "episode_reward": 1 + s / 10} for s in (0, 15, 30, 45)],
+    )
+    curve = plots.aggregate([read_run(a), read_run(b)], "episode_reward")
+    assert curve.steps.tolist() == [0, 10, 15, 20, 30, 45]
+    assert curve.n.tolist() == [2, 2, 2, 2, 2, 1]  # b alone beyond a's last step
+    # At step 15, a is interpolated (1.5) and b measured (2.5).
+    assert curve.mean[2] == pytest.approx(2.0)
+    assert curve.half_width[2] == pytest.approx(
+        12.7062 * np.std([1.5, 2.5], ddof=1) / np.sqrt(2), rel=1e-4
+    )
+    assert curve.mean[-1] == pytest.approx(5.5) and np.isnan(curve.half_width[-1])
+
+
+def test_smoothing_is_a_trailing_mean():
+    y = np.array([1.0, 3.0, np.nan, 5.0])
+    assert plots._smooth(y, 2).tolist() == [1.0, 2.0, 3.0, 5.0]
+
+
+def test_reference_lines_for_planners_and_the_bound(results_dir, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fake = types.ModuleType("agvmarl.planners.bound")
+    fake.throughput_bound = lambda layout, config: 77.0  # deliveries per episode
+    monkeypatch.setitem(sys.modules, "agvmarl.planners", types.ModuleType("agvmarl.planners"))
+    monkeypatch.setitem(sys.modules, "agvmarl.planners.bound", fake)
+    by_algo = group_runs(find_runs(results_dir))["small"]
+    bound = plots._bound_for(by_algo["iql"][0])
+    assert bound == {"deliveries": 77.0}
+    fig, ax = plt.subplots()
+    plots._draw_panel(
+        ax,
+        by_algo,
+        "deliveries",
+        plots.colour_map(["qmix-local", "vdn", "iql"]),
+        bound,
+        smooth=1,
+        confidence=0.95,
+    )
+    labels = [line.get_label() for line in ax.get_lines()]
+    assert labels == [
+        "qmix-local (n=3)",
+        "vdn (n=3)",
+        "iql (n=3)",
+        "pibt (planner)",
+        "throughput bound",
+    ]
+    assert ax.get_lines()[-1].get_ydata()[0] == 77.0
+    plt.close(fig)

@@ -1,0 +1,81 @@
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from agvmarl.errors import AgvmarlError, ConfigError
+from agvmarl.experiments.runs import find_runs, group_runs, read_run, warehouse_config
+
+from .conftest import write_run
+
+
+def test_reads_run_dirs_and_groups_them(results_dir):
+    runs = find_runs(results_dir)
+    assert len(runs) == 2 * 4 * 3
+    grouped = group_runs(runs)
+    assert list(grouped) == ["small", "large"]  # the paper's order
+    assert list(grouped["small"]) == ["qmix-local", "vdn", "iql", "planner:pibt"]
+    run = grouped["large"]["vdn"][1]
+    assert (run.layout, run.algo, run.seed, run.state) == ("large", "vdn", 1, "finished")
+    assert run.n_evals == 11
+    assert run.metrics["training_step"][-1] == 500
+    assert grouped["small"]["planner:pibt"][0].is_planner
+
+
+def test_metrics_repeated_steps_and_missing_values(tmp_path):
+    rows = [
+        {"training_step": 0, "episode_reward": 1.0},
+        {"training_step": 10, "episode_reward": 2.0, "avg_path_length": "nan"},
+        {"training_step": 10, "episode_reward": 3.0},  # re-evaluated after a resume
+        {"training_step": 5, "episode_reward": 9.0},
+    ]
+    run = read_run(
+        write_run(
+            tmp_path / "r", {"algo": "iql", "layout": "small", "seed": 3}, rows, state="interrupted"
+        )
+    )
+    assert run.metrics["training_step"].tolist() == [0, 5, 10]
+    assert run.metrics["episode_reward"].tolist() == [1.0, 9.0, 3.0]
+    assert np.isnan(run.metrics["avg_path_length"]).all()
+    assert run.state == "interrupted"
+
+
+def test_missing_keys_fall_back_on_the_sweep_folders(tmp_path):
+    run_dir = write_run(tmp_path / "runs" / "large" / "qmix" / "seed4", {}, [])
+    run = read_run(run_dir)
+    assert (run.layout, run.algo, run.seed, run.n_evals) == ("large", "qmix", 4, 0)
+
+
+def test_not_a_results_dir(tmp_path):
+    with pytest.raises(AgvmarlError, match="not a results directory"):
+        find_runs(tmp_path)
+    with pytest.raises(AgvmarlError, match="no such directory"):
+        find_runs(tmp_path / "nope")
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "config.yaml").write_text("[unclosed")
+    (tmp_path / "bad" / "metrics.csv").write_text("training_step\n")
+    with pytest.raises(AgvmarlError, match="not valid YAML"):
+        find_runs(tmp_path)
+
+
+def test_cli_says_one_line_for_a_bad_results_dir(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "agvmarl.cli", "plot", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "not a results directory" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_warehouse_config_of_a_run():
+    assert warehouse_config({"env": {"pick_steps": 5}, "lr": 1e-3}).pick_steps == 5
+    assert warehouse_config({"max_steps": 200, "algo": "iql"}).max_steps == 200
+    assert warehouse_config({}).max_steps == 500
+    with pytest.raises(ConfigError, match="warehouse options"):
+        warehouse_config({"env": {"max_steps": 0}})
+    assert math.isfinite(warehouse_config({"env": {}}).max_steps)

@@ -1,0 +1,235 @@
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from agvmarl.errors import AgvmarlError, ConfigError, LayoutError
+from agvmarl.experiments import sweep
+from agvmarl.experiments.runs import find_runs, read_metrics
+from agvmarl.experiments.synthetic import synthetic_run_fn
+
+TINY = ("total_steps=300", "eval_every=100")
+
+
+def grid(out, algos=("qmix", "iql"), seeds=2, overrides=TINY):
+    return sweep.build_grid(list(algos), ["small"], list(range(seeds)), out, overrides=overrides)
+
+
+def rows(spec):
+    return read_metrics(Path(spec.run_dir) / "metrics.csv")["training_step"].tolist()
+
+
+def test_seeds_and_lists():
+    assert sweep.parse_seeds("5") == [0, 1, 2, 3, 4]
+    assert sweep.parse_seeds("0,3,7") == [0, 3, 7]
+    assert sweep.parse_seeds("2-4") == [2, 3, 4]
+    for bad in ("0", "a", "1,1", ""):
+        with pytest.raises(ConfigError):
+            sweep.parse_seeds(bad)
+    assert sweep.parse_list(" qmix , iql", "algos") == ["qmix", "iql"]
+    with pytest.raises(ConfigError):
+        sweep.parse_list(",", "algos")
+
+
+def test_grid_layout(tmp_path):
+    specs = sweep.build_grid(
+        ["qmix-local", "planner:pibt"],
+        ["small", "large"],
+        [0, 1],
+        tmp_path,
+        preset="quick",
+        overrides=["lr=0.001"],
+    )
+    assert len(specs) == 8
+    assert specs[0].run_dir == str(tmp_path.resolve() / "runs/small/qmix-local/seed0")
+    assert specs[-1].run_dir.endswith("runs/large/planner-pibt/seed1")
+    assert specs[-1].is_planner and specs[0].preset == "quick"
+    with pytest.raises(LayoutError):
+        sweep.build_grid(["qmix"], ["no-such-layout"], [0], tmp_path)
+    with pytest.raises(ConfigError):
+        sweep.build_grid(["qmix"], ["small"], [0], tmp_path, overrides=["novalue"])
+
+
+def test_unknown_algo():
+    with pytest.raises(ConfigError, match="unknown algo 'qmax'"):
+        sweep.check_algos(["qmix", "qmax"])
+
+
+def test_skips_finished_runs_and_resumes_interrupted_ones(tmp_path):
+    specs = grid(tmp_path, overrides=TINY + ("stop_after=2",))
+    first = sweep.run_sweep(specs, synthetic_run_fn, log=None)
+    assert [state for _, state in first.ran] == ["interrupted"] * 4 and not first.ok
+    assert rows(specs[0]) == [0, 100]
+    assert all(sweep.run_state(s.run_dir) == "resume" for s in specs)
+
+    second = sweep.run_sweep(specs, synthetic_run_fn, log=None)
+    assert all(spec.resume for spec, _ in second.ran)
+    assert [state for _, state in second.ran] == ["finished"] * 4 and second.ok
+    assert rows(specs[0]) == [0, 100, 200, 300]  # continued, nothing written twice
+    status = json.loads((Path(specs[0].run_dir) / "status.json").read_text())
+    assert status["resumed"] == 1
+
+    third = sweep.run_sweep(specs, synthetic_run_fn, log=None)
+    assert third.ran == [] and len(third.skipped) == 4 and third.ok
+
+
+def test_worker_processes_give_the_same_results(tmp_path):
+    serial = grid(tmp_path / "serial")
+    pooled = grid(tmp_path / "pooled")
+    sweep.run_sweep(serial, synthetic_run_fn, log=None)
+    report = sweep.run_sweep(pooled, synthetic_run_fn, workers=2, log=None)
+    assert report.ok and len(report.ran) == 4
+    for a, b in zip(serial, pooled, strict=True):
+        assert (Path(a.run_dir) / "metrics.csv").read_text() == (
+            Path(b.run_dir) / "metrics.csv"
+        ).read_text()
+
+
+def test_a_failed_run_does_not_stop_the_others(tmp_path):
+    def flaky(spec):
+        if spec.algo == "iql" and spec.seed == 0:
+            raise AgvmarlError("boom")
+        return synthetic_run_fn(spec)
+
+    report = sweep.run_sweep(grid(tmp_path), flaky, log=None)
+    assert len(report.ran) == 3 and [s.name for s, _ in report.failed] == ["small/iql/seed0"]
+    assert report.failed[0][1] == "boom" and not report.ok
+
+
+def test_manifest_refuses_to_mix_configurations(tmp_path):
+    sweep.write_manifest(tmp_path, ["qmix"], ["small"], [0], "quick", [])
+    sweep.write_manifest(tmp_path, ["iql"], ["small"], [0, 1], "quick", [])  # grid may grow
+    with pytest.raises(ConfigError, match="preset"):
+        sweep.write_manifest(tmp_path, ["qmix"], ["small"], [0], "paper", [])
+
+
+def _fake_train_parser(with_seed=True):
+    p = argparse.ArgumentParser(prog="agvmarl train")
+    p.add_argument("--algo", choices=["qmix-local", "qmix", "vdn", "iql"])
+    p.add_argument("--layout")
+    if with_seed:
+        p.add_argument("--seed", type=int)
+    p.add_argument("--preset")
+    p.add_argument("--set", action="append")
+    p.add_argument("--out")
+    p.add_argument("--resume", action="store_true")
+    return p
+
+
+def test_train_command_follows_the_learners_options(monkeypatch, tmp_path):
+    monkeypatch.setattr(sweep, "_subcommand", lambda name: _fake_train_parser())
+    spec = sweep.RunSpec("qmix", "small", 3, str(tmp_path), "quick", ("lr=0.1",), resume=True)
+    assert sweep._command_argv(spec) == [
+        "train",
+        "--algo",
+        "qmix",
+        "--layout",
+        "small",
+        "--seed",
+        "3",
+        "--preset",
+        "quick",
+        "--set",
+        "lr=0.1",
+        "--out",
+        str(tmp_path),
+        "--resume",
+    ]
+    monkeypatch.setattr(sweep, "_subcommand", lambda name: _fake_train_parser(with_seed=False))
+    argv = sweep._command_argv(sweep.RunSpec("iql", "large", 1, str(tmp_path)))
+    assert argv[argv.index("--set") + 1] == "seed=1"
+    with pytest.raises(ConfigError, match="not one of"):
+        sweep._command_argv(sweep.RunSpec("qmax", "small", 0, str(tmp_path)))
+    monkeypatch.setattr(sweep, "_subcommand", lambda name: None)
+    with pytest.raises(AgvmarlError, match="agvmarl train. is not available"):
+        sweep._command_argv(spec)
+
+
+def test_run_one_shells_out_and_logs(monkeypatch, tmp_path):
+    spec = sweep.RunSpec("qmix", "small", 0, str(tmp_path / "run"), threads=1)
+    monkeypatch.setattr(
+        sweep, "_command_argv", lambda s: ["simulate", "--episodes", "1", "--set", "max_steps=5"]
+    )
+    assert sweep.run_one(spec) == "unknown"  # simulate writes no status.json
+    log = (tmp_path / "run" / "sweep.log").read_text()
+    assert "agvmarl simulate --episodes 1" in log and "random valid policy" in log
+    monkeypatch.setattr(sweep, "_command_argv", lambda s: ["simulate", "--layout", "nope"])
+    with pytest.raises(AgvmarlError, match="exited with 2"):
+        sweep.run_one(spec)
+
+
+def test_a_run_is_never_run_twice_at_once(tmp_path, monkeypatch):
+    monkeypatch.setattr(sweep, "_command_argv", lambda s: ["simulate"])
+    spec = sweep.RunSpec("qmix", "small", 0, str(tmp_path))
+    with sweep._run_lock(tmp_path), pytest.raises(AgvmarlError, match="another process"):
+        sweep.run_one(spec)
+
+
+def test_missing_learners_is_one_clear_error(monkeypatch, tmp_path):
+    real = sweep.importlib.util.find_spec
+    monkeypatch.setattr(
+        sweep.importlib.util,
+        "find_spec",
+        lambda name: None if name == "agvmarl.learn" else real(name),
+    )
+    with pytest.raises(AgvmarlError, match="learners .agvmarl.learn."):
+        sweep.require_backends(grid(tmp_path))
+
+
+def test_cli_sweep_synthetic_dry_run_and_errors(tmp_path):
+    base = [
+        sys.executable,
+        "-m",
+        "agvmarl.cli",
+        "sweep",
+        "--out",
+        str(tmp_path),
+        "--layouts",
+        "small",
+        "--seeds",
+        "2",
+        "--algos",
+        "qmix-local,iql",
+    ]
+    proc = subprocess.run(base + ["--dry-run"], capture_output=True, text=True, check=True)
+    assert "4 to run, 0 finished" in proc.stdout
+    proc = subprocess.run(
+        base + ["--synthetic", "--set", "total_steps=200"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert "4 ran, 0 skipped" in proc.stdout
+    assert len(find_runs(tmp_path)) == 4 and (tmp_path / "sweep.yaml").is_file()
+    proc = subprocess.run(
+        base + ["--synthetic", "--set", "total_steps=200"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert "0 ran, 4 skipped" in proc.stdout
+    proc = subprocess.run(base[:-1] + ["qmix,bogus"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "unknown algo 'bogus'" in proc.stderr
+    assert proc.stderr.count("\n") == 1
+
+
+def test_ray_backend_gives_the_same_results(tmp_path):
+    ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'agvmarl[ray]')")
+    local = grid(tmp_path / "local")
+    remote = grid(tmp_path / "ray")
+    sweep.run_sweep(local, synthetic_run_fn, log=None)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:
+        report = sweep.run_sweep(remote, synthetic_run_fn, backend="ray", log=None)
+        again = sweep.run_sweep(remote, synthetic_run_fn, backend="ray", log=None)
+    finally:
+        ray.shutdown()
+    assert report.ok and len(report.ran) == 4
+    assert again.ran == [] and len(again.skipped) == 4
+    for a, b in zip(local, remote, strict=True):
+        assert (Path(a.run_dir) / "metrics.csv").read_text() == (
+            Path(b.run_dir) / "metrics.csv"
+        ).read_text()
