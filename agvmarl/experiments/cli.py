@@ -244,10 +244,6 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         f"{seeds[0]}-{seeds[-1]}, preset {preset} -> {out}"
     )
     status = _run_grid(out, algos, layouts, seeds, preset, args)
-    from agvmarl.experiments.plots import plot_results
-
-    for path in plot_results(out):
-        print(f"wrote {path}")
     # The paper's Fig. 5: its algorithm against IQL on the large layout (small when quick).
     layout = layouts[-1]
     pick = [
@@ -259,13 +255,16 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             fig, _ = heatmap.heatmaps(chosen, out / "figures" / f"heatmap_{layout}.png")
             print(f"wrote {fig}")
             rec = replay.record(chosen[0], seed=0)
-            stem = out / "replays" / f"{layout}_{algo_dirname('qmix-local')}_seed{seeds[0]}"
+            first = chosen[0].run_dir
+            assert first is not None
+            stem = out / "replays" / f"{layout}_{first.parent.name}_{first.name}"
             print(f"wrote {replay.write_gif(rec, stem.with_suffix('.gif'), every=2, fps=15)}")
             print(f"wrote {replay.write_html(rec, stem.with_suffix('.html'))}")
     except AgvmarlError as exc:
         print(f"agvmarl: warning: no heat map / replay: {exc}", file=sys.stderr)
         status = status or 1
-    html_path, md_path = write_report(out)
+    html_path, md_path = write_report(out)  # also draws the curves and tables
+    print(f"wrote {out / 'figures'}/curves_*, {out / 'tables'}/final.*")
     print(f"wrote {html_path}\nwrote {md_path}")
     return status
 

@@ -1,0 +1,42 @@
+import shutil
+
+from agvmarl.cli import main
+from agvmarl.experiments.report import software_versions, write_report
+
+
+def test_report_has_figures_tables_configs_and_versions(results_dir, tmp_path):
+    root = tmp_path / "res"
+    shutil.copytree(results_dir, root)
+    html_path, md_path = write_report(root)
+    page = html_path.read_text()
+    assert "SYNTHETIC" in page  # made-up runs are never mistaken for results
+    assert page.count("data:image/png;base64,") == 2  # one curve figure per layout
+    assert "<table class='t'>" in page and "qmix-local" in page and "±" in page
+    assert "large / planner:pibt (3 runs)" in page
+    assert "numpy" in page and "python" in page
+    md = md_path.read_text()
+    assert "![curves small](figures/curves_small.png)" in md
+    assert "| small | qmix-local | 3 | 500 |" in md
+    assert (root / "figures" / "curves_large.svg").is_file()
+    versions = software_versions()
+    assert versions["python"].count(".") == 2 and "agvmarl" in versions
+
+
+def test_reproduce_quick_end_to_end(tmp_path, capsys):
+    out = tmp_path / "quick"
+    assert main(["reproduce", "--quick", "--synthetic", "--out", str(out)]) == 0
+    for name in (
+        "figures/curves_small.png",
+        "figures/curves_small.svg",
+        "figures/heatmap_small.png",
+        "tables/final.md",
+        "tables/final.csv",
+        "replays/small_qmix-local_seed0.gif",
+        "replays/small_qmix-local_seed0.html",
+        "report.html",
+        "report.md",
+        "sweep.yaml",
+    ):
+        assert (out / name).is_file(), name
+    assert "replays/small_qmix-local_seed0.html" in (out / "report.html").read_text()
+    assert len(list((out / "runs" / "small").glob("*/seed1"))) == 7  # 4 learners, 3 planners
