@@ -11,7 +11,7 @@ from agvmarl.errors import AgvmarlError
 
 # Modules with a ``register(subparsers)`` function that adds subcommands whose handler is
 # stored as ``func`` in the parsed namespace.
-COMMAND_MODULES = ("agvmarl.sim.cli", "agvmarl.experiments.cli")
+COMMAND_MODULES = ("agvmarl.sim.cli", "agvmarl.experiments.cli", "agvmarl.learn.cli")
 
 
 def build_parser() -> argparse.ArgumentParser:

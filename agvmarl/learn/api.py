@@ -1,0 +1,150 @@
+"""Python API: ``agvmarl.train(env_fn, algo=..., config=..., out=...)`` and runs.
+
+Example::
+
+    import agvmarl
+    run = agvmarl.train("small", algo="qmix-local", config={"preset": "quick"}, out="runs/q")
+    print(run.evaluate(episodes=5).mean["deliveries"])
+
+``env_fn`` is a layout name (our warehouse, all SPEC §7 metrics) or a factory of PettingZoo
+``ParallelEnv`` objects with ``state()`` (``{"observation", "action_mask"}`` observations;
+flat vectors get an MLP encoder, image-shaped ones the CNN).
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from agvmarl.config import to_mapping
+from agvmarl.errors import ConfigError
+from agvmarl.learn.config import TrainConfig, resolve_config
+from agvmarl.learn.envs import EnvSpec, env_factory
+from agvmarl.learn.policy import LearnedPolicy, load_model
+from agvmarl.learn.rollout import eval_seeds, greedy_episodes
+from agvmarl.learn.trainer import Trainer, mean_metrics, resolve_device
+
+
+@dataclass
+class Evaluation:
+    """Per-episode metrics (one dict each) and their means."""
+
+    episodes: list[dict[str, float]]
+    mean: dict[str, float]
+
+
+class Run:
+    """A trained (or training) run directory with the environment it was trained on."""
+
+    def __init__(self, path: str | Path, env: EnvSpec | None = None, device: str = "cpu") -> None:
+        self.path = Path(path)
+        self.device = device
+        self.config, self.agent, model = load_model(self.path, device)
+        if env is None:
+            if not model.get("warehouse", True):
+                raise ConfigError(
+                    f"{self.path} was trained on a custom environment "
+                    f"({model.get('env')}); pass its env_fn to load_run"
+                )
+            env = env_factory(self.config.layout, self.config.env)
+        self.env = env
+
+    @property
+    def metrics(self) -> list[dict[str, float]]:
+        """The rows of ``metrics.csv`` (one per evaluation during training)."""
+        path = self.path / "metrics.csv"
+        if not path.exists():
+            return []
+        with path.open(newline="") as f:
+            return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+    def policy(self) -> LearnedPolicy:
+        return LearnedPolicy(self.agent, name=self.config.algo, device=self.device)
+
+    def evaluate(self, episodes: int = 5, seed: int | None = None) -> Evaluation:
+        """``episodes`` greedy episodes in one batch (seeds disjoint from training ones
+        unless ``seed`` is given: then ``seed .. seed+episodes-1``)."""
+        if episodes < 1:
+            raise ConfigError(f"episodes must be >= 1, got {episodes}")
+        seeds = (
+            list(range(seed, seed + episodes))
+            if seed is not None
+            else eval_seeds(self.config.seed, 4_000_000, episodes)
+        )
+        env = self.env.make(episodes)
+        torch.set_num_threads(self.config.torch_threads())
+        per_episode, _ = greedy_episodes(self.agent, env, seeds, torch.device(self.device))
+        return Evaluation(per_episode, mean_metrics(per_episode))
+
+    def __repr__(self) -> str:
+        return f"Run({str(self.path)!r}, algo={self.config.algo!r})"
+
+
+def _default_out(cfg: TrainConfig, env_name: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in env_name)[-40:]
+    return Path("runs") / f"{cfg.algo}-{safe}-s{cfg.seed}-{stamp}"
+
+
+def train(
+    env_fn: str | Callable[[], Any] = "small",
+    algo: str = "qmix-local",
+    config: Mapping[str, Any] | TrainConfig | None = None,
+    out: str | Path | None = None,
+    preset: str | None = None,
+    resume: bool = False,
+    progress: bool = False,
+) -> Run:
+    """Train a learner and return its :class:`Run`.
+
+    Args:
+        env_fn: a layout name or file (our warehouse) or a PettingZoo ParallelEnv factory.
+        algo: an algorithm preset (``iql``, ``vdn``, ``vdn-local``, ``qmix``,
+            ``qmix-local``).
+        config: the keys of ``--set`` (nested or dotted), optionally ``preset``; or a
+            resolved :class:`TrainConfig`.
+        out: the run directory (default ``runs/<algo>-<env>-s<seed>-<time>``).
+        preset: a run preset (``quick``, ``paper``) applied before ``config``.
+        resume: continue the run in ``out`` from its last checkpoint.
+        progress: show a progress bar.
+    """
+    if isinstance(config, TrainConfig):
+        cfg = config
+    else:
+        overrides = dict(config or {})
+        if isinstance(env_fn, str):
+            overrides.setdefault("layout", env_fn)
+        cfg = resolve_config(algo=overrides.pop("algo", algo), preset=preset, overrides=overrides)
+    if isinstance(env_fn, str) and env_fn != cfg.layout:
+        cfg = resolve_config(overrides={**to_mapping(cfg), "layout": env_fn})
+    resolve_device(cfg.device)
+    if isinstance(env_fn, str):
+        spec = env_factory(cfg.layout, cfg.env)
+    else:
+        spec = env_factory(env_fn, cfg.env)
+        cfg = resolve_config(overrides={**to_mapping(cfg), "layout": spec.name})
+    out_path = Path(out) if out is not None else _default_out(cfg, spec.name)
+    trainer = Trainer(cfg, spec, out_path, resume=resume, progress=progress)
+    trainer.run()
+    return Run(out_path, env=spec, device=cfg.device)
+
+
+def load_run(path: str | Path, env_fn: Callable[[], Any] | None = None, device: str = "cpu") -> Run:
+    """A finished run directory; ``env_fn`` is needed only for custom environments."""
+    path = Path(path)
+    if env_fn is None:
+        return Run(path, device=device)
+    _, _, model = load_model(path, device)
+    cfg = TrainConfig(
+        **{k: v for k, v in model["config"].items() if k in TrainConfig.__dataclass_fields__}
+    )
+    return Run(path, env=env_factory(env_fn, cfg.env), device=device)
+
+
+__all__ = ["Evaluation", "Run", "load_run", "train"]

@@ -1,0 +1,148 @@
+"""``agvmarl train`` and ``agvmarl eval``. Torch is imported inside the handlers only, so
+``agvmarl --help`` stays fast."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from agvmarl.config import parse_override
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train a learner (iql, vdn, vdn-local, qmix, qmix-local)",
+        description="Train a learner on a warehouse layout. Config keys: see "
+        "agvmarl/learn/config.py (TrainConfig); presets in agvmarl/presets/.",
+    )
+    p.add_argument(
+        "--algo",
+        default=None,
+        help="algorithm preset: iql, vdn, vdn-local, qmix, qmix-local (default)",
+    )
+    p.add_argument("--layout", default=None, help="built-in layout name or layout file")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--preset", default=None, help="run preset: quick or paper")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override, e.g. --set lr=1e-3 --set env.pick_steps=5",
+    )
+    p.add_argument("--device", default=None, help="cpu (default), cuda, cuda:1, ...")
+    p.add_argument(
+        "--resume", action="store_true", help="continue the run in --out from its last checkpoint"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_train)
+
+    e = sub.add_parser("eval", help="greedy episodes of a trained learner run")
+    e.add_argument("run", help="run directory")
+    e.add_argument("--episodes", type=int, default=5)
+    e.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="first episode seed (default: seeds never used in training)",
+    )
+    e.add_argument("--device", default="cpu")
+    e.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
+    e.set_defaults(func=run_eval)
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, object]:
+    pairs = dict(parse_override(o) for o in args.overrides)
+    for key in ("layout", "seed", "device"):
+        value = getattr(args, key)
+        if value is not None:
+            pairs[key] = value
+    return pairs
+
+
+def run_train(args: argparse.Namespace) -> int:
+    import yaml
+
+    from agvmarl.errors import ConfigError
+    from agvmarl.learn.config import resolve_config
+
+    out = Path(args.out)
+    overrides = _overrides(args)
+    if args.resume:
+        cfg_path = out / "config.yaml"
+        if not cfg_path.is_file():
+            from agvmarl.errors import CheckpointError
+
+            raise CheckpointError(f"{out}: no run to resume (no config.yaml)")
+        base = yaml.safe_load(cfg_path.read_text()) or {}
+        if args.algo is not None and args.algo != base.get("algo"):
+            raise ConfigError(
+                f"--resume: the run in {out} is {base.get('algo')!r}, not {args.algo!r}"
+            )
+        cfg = resolve_config(base=base, preset=args.preset, overrides=overrides)
+    else:
+        cfg = resolve_config(algo=args.algo, preset=args.preset, overrides=overrides)
+
+    from agvmarl.learn.envs import env_factory
+    from agvmarl.learn.trainer import Trainer
+
+    trainer = Trainer(
+        cfg,
+        env_factory(cfg.layout, cfg.env),
+        out,
+        resume=args.resume,
+        progress=not args.no_progress,
+    )
+    status = trainer.run()
+    last = status.get("last_eval", {})
+    print(
+        f"{status['state']}: {cfg.algo} on {cfg.layout}, {status['training_step']} training "
+        f"steps, {status['env_steps']} env steps, {status['wall_time_s']:.0f} s "
+        f"({status['sim_fraction']:.0%} in the simulator)"
+    )
+    for key, value in last.items():
+        print(f"  {key:20s} {value:10.3f}")
+    print(f"results: {out}/metrics.csv, {out}/tb, {out}/checkpoints")
+    if status["state"] == "interrupted":
+        print(f"continue with: agvmarl train --out {out} --resume")
+    return 0
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    from agvmarl.learn.api import load_run
+
+    run = load_run(args.run, device=args.device)
+    result = run.evaluate(episodes=args.episodes, seed=args.seed)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "run": str(args.run),
+                    "algo": run.config.algo,
+                    "layout": run.config.layout,
+                    "episodes": result.episodes,
+                    "mean": result.mean,
+                },
+                indent=2,
+                allow_nan=True,
+            )
+        )
+        return 0
+    keys = list(result.mean)
+    print(f"{run.config.algo} on {run.config.layout}: {args.episodes} greedy episodes")
+    print("episode " + " ".join(f"{k[:16]:>16s}" for k in keys))
+    for i, ep in enumerate(result.episodes):
+        print(f"{i:7d} " + " ".join(_cell(ep.get(k)) for k in keys))
+    print("   mean " + " ".join(_cell(result.mean[k]) for k in keys))
+    return 0
+
+
+def _cell(v: float | None) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return f"{'-':>16s}"
+    return f"{v:16.3f}"

@@ -1,0 +1,245 @@
+"""The learners' typed configuration, presets and how a run's config is resolved.
+
+A run's configuration is one flat :class:`TrainConfig` (plus ``env``, a mapping of warehouse
+options). It is resolved, later sources winning, from::
+
+    defaults (SPEC §8)  <-  algorithm preset (--algo)  <-  run preset (--preset)  <-  --set
+
+Presets are YAML data in ``agvmarl/presets/``: an *algorithm* preset holds the keys that make
+an algorithm (``mixer``, ``w_global``, ``w_local``); a *run* preset (``quick``, ``paper``)
+holds budgets and hyperparameters. The same keys work in ``--set key=value``, in the
+``config`` mapping of :func:`agvmarl.learn.api.train` and in a run's ``config.yaml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any, Literal
+
+import yaml
+
+from agvmarl.config import from_mapping, merge, nest, to_mapping
+from agvmarl.errors import ConfigError
+
+MIXERS = ("none", "vdn", "qmix")
+# Keys an algorithm preset may set; everything else belongs to run presets or --set.
+ALGO_KEYS = frozenset({"mixer", "w_global", "w_local"})
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a learner run depends on. Defaults follow SPEC §8 where it fixes them.
+
+    Budgets are counted in *training steps* (one gradient update each, SPEC §8) and in
+    environment steps (one step of one warehouse).
+    """
+
+    # --- what is trained where
+    algo: str = "qmix-local"
+    layout: str = "small"
+    seed: int = 0
+    device: str = "cpu"
+    threads: int = 0  # torch intra-op threads; 0: min(2, CPUs)
+    env: dict[str, Any] = field(default_factory=dict)  # warehouse options (WarehouseConfig)
+
+    # --- algorithm (SPEC §8 table)
+    mixer: Literal["none", "vdn", "qmix"] = "qmix"
+    w_global: float = 1.0
+    w_local: float = 1.0
+    gamma: float = 0.99
+    double_q: bool = True
+
+    # --- networks
+    obs_channels: list[int] = field(default_factory=lambda: [16])  # conv layers, 3x3
+    obs_stride: int = 2  # stride of the observation convolutions
+    obs_hidden: int = 64  # MLP after the observation encoder
+    rnn_hidden: int = 64  # GRU
+    head_hidden: int = 64  # MLP after the GRU
+    agent_id: bool = False  # append a one-hot agent id to the encoded observation
+    state_channels: list[int] = field(default_factory=lambda: [8, 16])  # 3x3, stride 2
+    state_embed: int = 64  # state encoding fed to the hypernetworks
+    mixing_embed: int = 32  # width of the QMIX mixing layer
+    hypernet_hidden: int = 64  # hidden layer of the hypernetworks (0: linear hypernets)
+
+    # --- optimisation
+    lr: float = 5e-4
+    adam_eps: float = 1e-5
+    grad_clip: float = 10.0  # max global gradient norm; 0 disables clipping
+    batch_size: int = 32  # sequences per training step
+    chunk_len: int = 50  # trained transitions per sequence; 0: whole episodes
+    burn_in: int = 20  # steps run before each chunk to rebuild the GRU state (no gradient)
+    target_update_interval: int = 200  # training steps between target-network updates
+    target_tau: float = 1.0  # 1: copy; < 1: Polyak step at each update
+
+    # --- acting and replay
+    num_envs: int = 16  # environments collected in one batch
+    rollout_steps: int = 4  # batched env steps collected before each training step
+    epsilon_start: float = 1.0
+    epsilon_end: float = 0.05
+    epsilon_anneal_steps: int = 200_000  # env steps of the linear decay
+    buffer_size: int = 5000  # episodes kept in the replay buffer
+    learning_starts: int = 16  # complete episodes in the buffer before training starts
+    replay_compression: int = 3  # zlib level of stored blocks; 0: store uncompressed
+    replay_block: int = 50  # steps per stored block
+    replay_float_bits: int = 7  # float16 mantissa bits kept for non-palette floats (<= 10)
+
+    # --- schedule
+    total_steps: int = 2000  # training steps
+    eval_every: int = 10  # training steps between evaluations (SPEC §8)
+    eval_episodes: int = 5  # greedy episodes per evaluation (SPEC §8)
+    log_every: int = 10  # training steps between TensorBoard loss scalars
+    checkpoint_every: int = 500  # training steps between checkpoints (and at the end)
+
+    def validate(self) -> None:
+        positive = (
+            "obs_hidden",
+            "rnn_hidden",
+            "head_hidden",
+            "state_embed",
+            "mixing_embed",
+            "batch_size",
+            "target_update_interval",
+            "obs_stride",
+            "num_envs",
+            "rollout_steps",
+            "buffer_size",
+            "replay_block",
+            "total_steps",
+            "eval_every",
+            "eval_episodes",
+            "log_every",
+            "checkpoint_every",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if value < 1:
+                raise ConfigError(f"{name} must be >= 1, got {value}")
+        for name in (
+            "chunk_len",
+            "burn_in",
+            "hypernet_hidden",
+            "epsilon_anneal_steps",
+            "threads",
+            "learning_starts",
+        ):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.mixer not in MIXERS:
+            raise ConfigError(f"mixer must be one of {', '.join(MIXERS)}; got {self.mixer!r}")
+        if self.w_global < 0 or self.w_local < 0 or self.w_global + self.w_local <= 0:
+            raise ConfigError(
+                f"w_global and w_local must be >= 0 and not both 0; got "
+                f"{self.w_global}, {self.w_local}"
+            )
+        if self.mixer == "none" and self.w_global > 0:
+            raise ConfigError("mixer=none has no Q_tot: set w_global=0 (that is IQL)")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ConfigError(f"gamma must be in [0, 1], got {self.gamma}")
+        if self.lr <= 0:
+            raise ConfigError(f"lr must be > 0, got {self.lr}")
+        if self.grad_clip < 0:
+            raise ConfigError(f"grad_clip must be >= 0, got {self.grad_clip}")
+        if not 0.0 < self.target_tau <= 1.0:
+            raise ConfigError(f"target_tau must be in (0, 1], got {self.target_tau}")
+        for name in ("epsilon_start", "epsilon_end"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0 <= self.replay_compression <= 9:
+            raise ConfigError(
+                f"replay_compression must be a zlib level 0..9, got {self.replay_compression}"
+            )
+        if not 1 <= self.replay_float_bits <= 10:
+            raise ConfigError(f"replay_float_bits must be in 1..10, got {self.replay_float_bits}")
+        for name in ("obs_channels", "state_channels"):
+            if any(c < 1 for c in getattr(self, name)):
+                raise ConfigError(
+                    f"{name} must be positive channel counts, got {getattr(self, name)}"
+                )
+        if not self.device.startswith(("cpu", "cuda", "mps")):
+            raise ConfigError(f"device must be cpu, cuda[:n] or mps; got {self.device!r}")
+        if not isinstance(self.env, dict):
+            raise ConfigError(f"env must be a mapping of warehouse options, got {self.env!r}")
+
+    def torch_threads(self) -> int:
+        return self.threads or max(1, min(2, os.cpu_count() or 1))
+
+
+KNOWN_KEYS = tuple(f.name for f in dataclasses.fields(TrainConfig))
+
+
+def _presets_dir() -> Any:
+    return resources.files("agvmarl") / "presets"
+
+
+def preset_names() -> tuple[list[str], list[str]]:
+    """``(algorithm presets, run presets)`` shipped in ``agvmarl/presets``."""
+    algos, runs = [], []
+    for entry in sorted(_presets_dir().iterdir(), key=lambda p: p.name):
+        if entry.name.endswith(".yaml"):
+            name = entry.name[: -len(".yaml")]
+            (algos if set(_read_preset(name)) <= ALGO_KEYS else runs).append(name)
+    return algos, runs
+
+
+def _read_preset(name: str) -> dict[str, Any]:
+    path = _presets_dir() / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"no preset named {name!r}")
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"preset {name!r} is not a mapping")
+    return data
+
+
+def algo_preset(name: str) -> dict[str, Any]:
+    """The keys of algorithm preset ``name`` (ConfigError naming the known ones if unknown)."""
+    algos, _ = preset_names()
+    if name not in algos:
+        raise ConfigError(f"unknown algo {name!r}; known algos: {', '.join(algos)}")
+    return _read_preset(name)
+
+
+def run_preset(name: str) -> dict[str, Any]:
+    """The keys of run preset ``name`` (``quick``, ``paper``, …)."""
+    _, runs = preset_names()
+    if name not in runs:
+        raise ConfigError(f"unknown preset {name!r}; known presets: {', '.join(runs)}")
+    return _read_preset(name)
+
+
+def resolve_config(
+    algo: str | None = None,
+    preset: str | None = None,
+    overrides: dict[str, Any] | None = None,
+    base: dict[str, Any] | None = None,
+) -> TrainConfig:
+    """Resolve defaults <- ``base`` <- algo preset <- run preset <- ``overrides``.
+
+    ``overrides`` may be nested (``{"env": {"pick_steps": 5}}``) or dotted
+    (``{"env.pick_steps": 5}``); it may also name ``algo`` and ``preset`` itself.
+    Unknown keys and bad values raise :class:`ConfigError` naming them.
+    """
+    overrides = dict(overrides or {})
+    if any("." in k for k in overrides):
+        overrides = merge(
+            {k: v for k, v in overrides.items() if "." not in k},
+            nest((k, v) for k, v in overrides.items() if "." in k),
+        )
+    preset = overrides.pop("preset", preset)
+    algo = overrides.pop("algo", algo) or (base or {}).get("algo") or TrainConfig.algo
+    if not isinstance(algo, str):
+        raise ConfigError(f"algo must be a preset name, got {algo!r}")
+    data: dict[str, Any] = dict(base or {})
+    data = merge(data, algo_preset(algo))
+    if preset is not None:
+        data = merge(data, run_preset(str(preset)))
+    data = merge(data, overrides)
+    data["algo"] = algo
+    return from_mapping(TrainConfig, data)
+
+
+def config_to_yaml(cfg: TrainConfig) -> str:
+    return yaml.safe_dump(to_mapping(cfg), sort_keys=False)

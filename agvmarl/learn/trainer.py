@@ -1,0 +1,509 @@
+"""The training loop and the run directory it writes.
+
+One iteration: collect ``rollout_steps`` batched ε-greedy steps in ``num_envs``
+environments, store finished episodes, then (once ``learning_starts`` episodes are stored)
+one training step on ``batch_size`` sampled chunks. Every ``eval_every`` training steps
+``eval_episodes`` greedy episodes are run (and once before training, as step 0).
+
+Run directory::
+
+    RUN/config.yaml       the resolved TrainConfig
+    RUN/metrics.csv       training_step, env_steps, wall_time_s, then every metric (mean of
+                          the evaluation's episodes); one row per evaluation
+    RUN/status.json       state (running | interrupted | finished), counters, timings
+    RUN/tb/               TensorBoard scalars
+    RUN/checkpoints/      model.pt (networks), last.pt (everything, for --resume)
+
+Ctrl-C (SIGINT) finishes the current training step, saves ``last.pt`` and marks the run
+interrupted; resuming continues exactly where it stopped (same results as a run that was
+never interrupted, for environments that can be pickled, like ours).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from agvmarl.config import from_mapping, to_mapping
+from agvmarl.errors import CheckpointError, ConfigError
+from agvmarl.learn import checkpoint as ckpt
+from agvmarl.learn.buffer import EpisodeBuffer
+from agvmarl.learn.config import TrainConfig, config_to_yaml
+from agvmarl.learn.envs import EnvSpec
+from agvmarl.learn.learner import Learner
+from agvmarl.learn.rollout import Collector, eval_seeds, greedy_episodes
+
+# Column order of metrics.csv: these first (when present), then any others sorted.
+METRIC_ORDER = (
+    "episode_reward",
+    "deliveries",
+    "avg_path_length",
+    "path_optimality",
+    "idle_fraction",
+    "overridden_actions",
+    "collisions",
+    "episode_length",
+)
+
+
+def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
+    """Linear decay from ``epsilon_start`` to ``epsilon_end`` over ``epsilon_anneal_steps``."""
+    if cfg.epsilon_anneal_steps <= 0:
+        return cfg.epsilon_end
+    frac = min(1.0, env_steps / cfg.epsilon_anneal_steps)
+    return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"device {name!r} requested but torch finds no CUDA GPU")
+    if name == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError("device 'mps' requested but it is not available")
+    return torch.device(name)
+
+
+def mean_metrics(episodes: list[dict[str, float]]) -> dict[str, float]:
+    keys = [k for k in METRIC_ORDER if k in episodes[0]]
+    keys += sorted(k for k in episodes[0] if k not in keys)
+    out = {}
+    for k in keys:
+        vals = np.array([e.get(k, np.nan) for e in episodes], dtype=np.float64)
+        out[k] = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
+    return out
+
+
+@dataclass
+class Timers:
+    """Seconds spent per part of the run (sim = inside the environment)."""
+
+    sim: float = 0.0
+    act: float = 0.0
+    sample: float = 0.0
+    update: float = 0.0
+    eval: float = 0.0
+    eval_sim: float = 0.0
+    store: float = 0.0
+    checkpoint: float = 0.0
+
+
+class StopRequest:
+    """SIGINT -> finish the step, checkpoint, stop. A second Ctrl-C interrupts at once."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: Any = None
+
+    def __enter__(self) -> StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
+class Trainer:
+    """Trains one run into ``out``.
+
+    Args:
+        cfg: the resolved config.
+        env: how to build the environment batches.
+        out: the run directory (created; must be empty/new unless ``resume``).
+        resume: continue from ``out/checkpoints/last.pt``.
+        progress: show a rich progress bar.
+    """
+
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        env: EnvSpec,
+        out: str | Path,
+        resume: bool = False,
+        progress: bool = True,
+    ) -> None:
+        self.cfg, self.spec, self.out = cfg, env, Path(out)
+        self.progress = progress
+        self.device = resolve_device(cfg.device)
+        self.ckpt_dir = self.out / "checkpoints"
+        if resume:
+            if not (self.ckpt_dir / "last.pt").is_file():
+                raise CheckpointError(f"{self.ckpt_dir / 'last.pt'}: no checkpoint to resume")
+        elif (self.out / "config.yaml").exists():
+            raise ConfigError(f"{self.out} already holds a run; use --resume or another --out")
+        torch.set_num_threads(cfg.torch_threads())
+        torch.manual_seed(cfg.seed)
+        self.env = env.make(cfg.num_envs)
+        self.eval_env = env.make(cfg.eval_episodes)
+        e = self.env
+        self.shapes = {
+            "obs_shape": list(e.obs_shape),
+            "state_shape": list(e.state_shape),
+            "n_agents": e.n_agents,
+            "n_actions": e.n_actions,
+        }
+        self.learner = Learner(
+            cfg, tuple(e.obs_shape), tuple(e.state_shape), e.n_agents, e.n_actions, self.device
+        )
+        self.buffer = EpisodeBuffer(
+            cfg.buffer_size,
+            e.n_agents,
+            e.n_actions,
+            e.obs_shape,
+            e.state_shape,
+            block=cfg.replay_block,
+            compression=cfg.replay_compression,
+            float_bits=cfg.replay_float_bits,
+        )
+        self.sample_rng = np.random.default_rng([cfg.seed, 1])
+        self.collector = Collector(
+            self.env,
+            self.learner.agent,
+            self.device,
+            cfg.seed,
+            np.random.default_rng([cfg.seed, 2]),
+        )
+        self.step = 0
+        self.evals = 0
+        self.wall_offset = 0.0
+        self.timers = Timers()
+        self.last_eval: dict[str, float] = {}
+        self.last_stats: dict[str, float] = {}
+        self.exact_resume = True
+        if resume:
+            self._load()
+
+    # ------------------------------------------------------------------ paths and files
+    @property
+    def chunk_len(self) -> int:
+        if self.cfg.chunk_len:
+            return self.cfg.chunk_len
+        return int(getattr(getattr(self.env, "config", None), "max_steps", 0) or 500)
+
+    def wall_time(self) -> float:
+        return self.wall_offset + (time.perf_counter() - self._t_start)
+
+    def _write_status(self, state: str) -> None:
+        wall = self.wall_time()
+        t = self.timers
+        sim = self.collector.sim_time + t.eval_sim
+        status = {
+            "state": state,
+            "algo": self.cfg.algo,
+            "env": self.spec.name,
+            "warehouse": self.spec.warehouse,
+            "training_step": self.step,
+            "total_steps": self.cfg.total_steps,
+            "env_steps": self.collector.env_steps,
+            "episodes_stored": len(self.buffer),
+            "wall_time_s": round(wall, 3),
+            "seconds_per_training_step": round(t.update / max(self.step, 1), 5),
+            "env_steps_per_s": round(self.collector.env_steps / max(wall, 1e-9), 1),
+            "sim_fraction": round(sim / max(wall, 1e-9), 4),
+            "timings_s": {
+                "sim_rollout": round(self.collector.sim_time, 3),
+                "sim_eval": round(t.eval_sim, 3),
+                "act": round(self.collector.act_time, 3),
+                "sample": round(t.sample, 3),
+                "update": round(t.update, 3),
+                "eval_total": round(t.eval, 3),
+                "store": round(t.store, 3),
+                "checkpoint": round(t.checkpoint, 3),
+            },
+            "replay_bytes": self.buffer.nbytes,
+            "replay_bytes_per_episode": round(self.buffer.nbytes / max(len(self.buffer), 1)),
+            "exact_resume": self.exact_resume,
+            "last_eval": self.last_eval,
+        }
+        tmp = self.out / "status.json.tmp"
+        tmp.write_text(json.dumps(status, indent=2))
+        tmp.replace(self.out / "status.json")
+
+    def _append_metrics(self, row: dict[str, float]) -> None:
+        path = self.out / "metrics.csv"
+        new = not path.exists()
+        with path.open("a", newline="") as f:
+            writer = csv.writer(f)
+            if new:
+                self._columns = list(row)
+                writer.writerow(self._columns)
+            writer.writerow([_fmt(row.get(k, float("nan"))) for k in self._columns])
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_checkpoint(self) -> None:
+        t0 = time.perf_counter()
+        cfg_map = to_mapping(self.cfg)
+        ckpt.save(
+            {
+                "config": cfg_map,
+                "shapes": self.shapes,
+                "env": self.spec.name,
+                "warehouse": self.spec.warehouse,
+                "training_step": self.step,
+                "agent": self.learner.agent.state_dict(),
+                "mixer": (
+                    self.learner.mixer.state_dict() if self.learner.mixer is not None else None
+                ),
+            },
+            self.ckpt_dir / "model.pt",
+        )
+        ckpt.save(
+            {
+                "config": cfg_map,
+                "shapes": self.shapes,
+                "step": self.step,
+                "evals": self.evals,
+                "wall_time": self.wall_time(),
+                "timers": to_mapping(self.timers),
+                "learner": self.learner.state_dict(),
+                "buffer": self.buffer.state_dict(),
+                "collector": self.collector.state_dict(),
+                "sample_rng": self.sample_rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state(),
+                "columns": getattr(self, "_columns", None),
+                "last_eval": self.last_eval,
+            },
+            self.ckpt_dir / "last.pt",
+        )
+        self.timers.checkpoint += time.perf_counter() - t0
+
+    def _load(self) -> None:
+        path = self.ckpt_dir / "last.pt"
+        d = ckpt.load(path, self.device)
+        if d.get("shapes") != self.shapes:
+            raise CheckpointError(
+                f"{path}: environment sizes {d.get('shapes')} differ from {self.shapes}"
+            )
+        try:
+            self.learner.load_state_dict(d["learner"])
+            self.buffer.load_state_dict(d["buffer"])
+            self.exact_resume = self.collector.load_state_dict(d["collector"])
+        except CheckpointError:
+            raise
+        except Exception as exc:
+            raise CheckpointError(
+                f"{path}: does not match the configuration "
+                f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]})"
+            ) from None
+        self.env = self.collector.env
+        self.sample_rng.bit_generator.state = d["sample_rng"]
+        torch.set_rng_state(d["torch_rng"])
+        self.step, self.evals = int(d["step"]), int(d["evals"])
+        self.wall_offset = float(d["wall_time"])
+        self.timers = from_mapping(Timers, d["timers"])
+        self.last_eval = dict(d.get("last_eval") or {})
+        if d.get("columns"):
+            self._columns = list(d["columns"])
+        self._truncate_metrics()
+
+    def _truncate_metrics(self) -> None:
+        """Drop metrics rows written after the checkpoint (they will be recomputed)."""
+        path = self.out / "metrics.csv"
+        if not path.exists():
+            return
+        with path.open(newline="") as f:
+            rows = list(csv.reader(f))
+        if not rows:
+            return
+        keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= self.step]
+        with path.open("w", newline="") as f:
+            csv.writer(f).writerows(keep)
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self) -> dict[str, float]:
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        seeds = eval_seeds(cfg.seed, self.evals * cfg.eval_episodes, cfg.eval_episodes)
+        self.learner.agent.eval()
+        episodes, sim = greedy_episodes(self.learner.agent, self.eval_env, seeds, self.device)
+        self.learner.agent.train()
+        self.evals += 1
+        self.timers.eval_sim += sim
+        self.timers.eval += time.perf_counter() - t0
+        means = mean_metrics(episodes)
+        row = {
+            "training_step": self.step,
+            "env_steps": self.collector.env_steps,
+            "wall_time_s": round(self.wall_time(), 3),
+            **means,
+        }
+        self._append_metrics(row)
+        self.last_eval = means
+        if self.writer is not None:
+            for k, v in means.items():
+                if math.isfinite(v):
+                    self.writer.add_scalar(f"eval/{k}", v, self.step)
+        return means
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, stop_at: int | None = None) -> dict[str, Any]:
+        """Train to ``total_steps`` (or until Ctrl-C, or ``stop_at`` training steps, which
+        behaves like Ctrl-C there: tests use it). Returns the final status."""
+        cfg = self.cfg
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.yaml").write_text(config_to_yaml(cfg))
+        self._t_start = time.perf_counter()
+        self.writer = _tensorboard(self.out / "tb", purge_step=self.step or None)
+        state = "running"
+        self._write_status(state)
+        if self.step == 0 and self.evals == 0:
+            self.evaluate()
+        bar = _Bar(self.progress, cfg.total_steps, self.step)
+        last_log = (time.perf_counter(), self.collector.env_steps, self.step)
+        try:
+            with StopRequest() as stop, bar:
+                while self.step < cfg.total_steps:
+                    if stop.requested or (stop_at is not None and self.step >= stop_at):
+                        state = "interrupted"
+                        break
+                    eps = epsilon_at(cfg, self.collector.env_steps)
+                    done = self.collector.collect(cfg.rollout_steps, eps)
+                    if done:
+                        t0 = time.perf_counter()
+                        for episodes in done:
+                            self.buffer.add(episodes)
+                        self.timers.store += time.perf_counter() - t0
+                    if len(self.buffer) < max(cfg.learning_starts, 1):
+                        bar.update(
+                            self.step,
+                            "filling the replay buffer "
+                            f"({len(self.buffer)}/{cfg.learning_starts} episodes)",
+                        )
+                        continue
+                    t0 = time.perf_counter()
+                    batch = self.buffer.sample(
+                        cfg.batch_size, self.chunk_len, cfg.burn_in, self.sample_rng
+                    )
+                    t1 = time.perf_counter()
+                    self.last_stats = self.learner.update(batch)
+                    t2 = time.perf_counter()
+                    self.timers.sample += t1 - t0
+                    self.timers.update += t2 - t1
+                    self.step += 1
+                    if self.step % cfg.log_every == 0:
+                        last_log = self._log(eps, last_log)
+                    if self.step % cfg.eval_every == 0:
+                        self.evaluate()
+                    if self.step % cfg.checkpoint_every == 0 and self.step < cfg.total_steps:
+                        self.save_checkpoint()
+                        self._write_status("running")
+                    bar.update(self.step, self._bar_text(eps))
+                else:
+                    state = "finished"
+        finally:
+            if state == "running":  # an exception (or a second Ctrl-C): keep what we have
+                state = "interrupted"
+            self.save_checkpoint()
+            self._write_status(state)
+            if self.writer is not None:
+                self.writer.close()
+        return json.loads((self.out / "status.json").read_text())
+
+    def _log(self, eps: float, last: tuple[float, int, int]) -> tuple[float, int, int]:
+        now, env_steps = time.perf_counter(), self.collector.env_steps
+        if self.writer is None:
+            return now, env_steps, self.step
+        w, s = self.writer, self.step
+        for k, v in self.last_stats.items():
+            group = (
+                "loss"
+                if k.startswith("loss")
+                else "q"
+                if k.startswith(("q", "target"))
+                else "train"
+            )
+            w.add_scalar(f"{group}/{k}", v, s)
+        w.add_scalar("train/epsilon", eps, s)
+        dt = max(now - last[0], 1e-9)
+        w.add_scalar("throughput/env_steps_per_s", (env_steps - last[1]) / dt, s)
+        w.add_scalar("throughput/training_steps_per_s", (s - last[2]) / dt, s)
+        wall = max(self.wall_time(), 1e-9)
+        w.add_scalar(
+            "throughput/sim_fraction", (self.collector.sim_time + self.timers.eval_sim) / wall, s
+        )
+        w.add_scalar("replay/episodes", len(self.buffer), s)
+        w.add_scalar("replay/bytes_per_episode", self.buffer.nbytes / max(len(self.buffer), 1), s)
+        return now, env_steps, s
+
+    def _bar_text(self, eps: float) -> str:
+        e = self.last_eval
+        parts = [f"ε {eps:.2f}"]
+        for key, label in (
+            ("deliveries", "deliveries"),
+            ("episode_reward", "reward"),
+            ("avg_path_length", "path"),
+        ):
+            if key in e and math.isfinite(e[key]):
+                parts.append(f"{label} {e[key]:.2f}")
+        if "loss" in self.last_stats:
+            parts.append(f"loss {self.last_stats['loss']:.4f}")
+        return "  ".join(parts)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else repr(round(v, 6))
+    return str(v)
+
+
+def _tensorboard(path: Path, purge_step: int | None) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except Exception:  # tensorboard missing: train without scalars
+        return None
+    return SummaryWriter(str(path), purge_step=purge_step)
+
+
+class _Bar:
+    """A rich progress bar (steps, elapsed, ETA, latest metrics), or nothing."""
+
+    def __init__(self, enabled: bool, total: int, start: int) -> None:
+        self.enabled = enabled
+        if enabled:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self.progress = Progress(
+                TextColumn("[bold]train"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[info]}"),
+            )
+            self.task = self.progress.add_task("train", total=total, completed=start, info="")
+
+    def __enter__(self) -> _Bar:
+        if self.enabled:
+            self.progress.start()
+        return self
+
+    def update(self, step: int, info: str) -> None:
+        if self.enabled:
+            self.progress.update(self.task, completed=step, info=info)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.enabled:
+            self.progress.stop()
