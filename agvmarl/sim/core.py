@@ -627,9 +627,11 @@ class WarehouseBatch:
             order = np.asarray(order, dtype=np.int64)
             if order.shape != (B, N) or not (np.sort(order, axis=1) == self._agent_ids).all():
                 raise ValueError(f"order must be a permutation of 0..{N - 1} per environment")
+            if not np.array_equal(order, self.order):
+                self.rank = np.argsort(order, axis=1)
+                self._moves_cache = None
+                self._chosen = None  # choose() decided under the old order
             self.order = order
-            self.rank = np.argsort(order, axis=1)
-            self._moves_cache = None
 
         # 1. Sequential validity: iterate to the fixed point (exact, see _masks_given).
         moves = self._moves()
