@@ -11,7 +11,12 @@ from agvmarl.errors import AgvmarlError
 
 # Modules with a ``register(subparsers)`` function that adds subcommands whose handler is
 # stored as ``func`` in the parsed namespace.
-COMMAND_MODULES = ("agvmarl.sim.cli", "agvmarl.experiments.cli", "agvmarl.learn.cli")
+COMMAND_MODULES = (
+    "agvmarl.sim.cli",
+    "agvmarl.experiments.cli",
+    "agvmarl.learn.cli",
+    "agvmarl.planners.cli",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,226 @@
+"""``agvmarl baseline`` (run a classical planner) and ``agvmarl bound`` (the throughput bound).
+
+    agvmarl baseline --planner pibt --layout large --episodes 20 [--seed S] [--json]
+                     [--out RUN_DIR] [--set KEY=VALUE] [--option KEY=VALUE]
+    agvmarl bound --layout small [--set KEY=VALUE] [--json]
+
+``--out`` writes a run directory like a learner's (``config.yaml`` with ``planner``,
+``planner_options``, ``layout``, ``seed`` and the warehouse options under ``env``;
+``metrics.csv`` with one evaluation row at training step 0; ``status.json``; and
+``episodes.csv`` with the metrics of every episode), so sweeps, plots, heat maps and replays
+treat planners like learners.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from agvmarl.config import from_mapping, nest, parse_override, to_mapping
+from agvmarl.errors import AgvmarlError, ConfigError
+from agvmarl.planners import make_planner, planner_names
+from agvmarl.planners.bound import throughput_bound
+from agvmarl.policy import run_episodes
+from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.layout import load_layout
+
+METRIC_COLUMNS = (
+    "training_step",
+    "env_steps",
+    "wall_time_s",
+    "episode_reward",
+    "deliveries",
+    "avg_path_length",
+    "path_optimality",
+    "idle_fraction",
+    "overridden_actions",
+    "collisions",
+)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "baseline",
+        help="run a classical planner (greedy, whca, pibt) and print SPEC §7 metrics",
+        description="Run a classical route planner in the warehouse for full episodes "
+        "(seeds seed .. seed+episodes-1) and print the mean SPEC §7 metrics.",
+    )
+    p.add_argument("--planner", required=True, help=f"one of {', '.join(planner_names())}")
+    p.add_argument("--layout", default="small", help="built-in name or layout file")
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="warehouse option, e.g. --set pick_steps=5",
+    )
+    p.add_argument(
+        "--option",
+        dest="options",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="planner option, e.g. --option window=12",
+    )
+    p.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
+    p.add_argument("--out", metavar="RUN_DIR", help="write a run directory here")
+    p.set_defaults(func=run_baseline)
+
+    b = sub.add_parser(
+        "bound",
+        help="upper bound on the expected deliveries per episode of any controller",
+        description="Upper bound on the expected deliveries per episode that no controller "
+        "can beat (docs/throughput_bound.md).",
+    )
+    b.add_argument("--layout", default="small", help="built-in name or layout file")
+    b.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="warehouse option, e.g. --set n_agents=4",
+    )
+    b.add_argument("--json", action="store_true", help="print all parts of the bound as JSON")
+    b.set_defaults(func=run_bound)
+
+
+def _warehouse_config(overrides: list[str]) -> WarehouseConfig:
+    return from_mapping(WarehouseConfig, nest(parse_override(o) for o in overrides))
+
+
+def _planner_options(options: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for text in options:
+        key, value = parse_override(text)
+        if "." in key:
+            raise ConfigError(f"planner option {key!r}: options are not nested")
+        out[key] = value
+    return out
+
+
+def run_baseline(args: argparse.Namespace) -> int:
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+    config = _warehouse_config(args.overrides)
+    options = _planner_options(args.options)
+    planner = make_planner(args.planner, **options)
+    layout = load_layout(args.layout)
+    bound = throughput_bound(layout, config)
+    start = time.perf_counter()
+    results = run_episodes(planner, layout, args.episodes, args.seed, config)
+    wall = time.perf_counter() - start
+    mean = results.mean()
+    if args.out:
+        _write_run_dir(Path(args.out), args, config, options, results.episodes, mean, wall)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "planner": args.planner,
+                    "layout": args.layout,
+                    "seed": args.seed,
+                    "episodes": results.episodes,
+                    "mean": mean,
+                    "bound": bound.deliveries,
+                    "wall_time_s": wall,
+                },
+                indent=2,
+            )
+        )
+    else:
+        print(
+            f"{args.planner} on {args.layout}, {args.episodes} episodes "
+            f"(seeds {args.seed}..{args.seed + args.episodes - 1}), {wall:.1f} s:"
+        )
+        for key, value in mean.items():
+            print(f"  {key:20s} {value:10.3f}")
+        print(
+            f"  {'bound (deliveries)':20s} {bound.deliveries:10.3f}  (no controller can "
+            f"beat it in expectation; `agvmarl bound`)"
+        )
+        if args.out:
+            print(f"run directory: {args.out}")
+    return 0
+
+
+def _write_run_dir(
+    out: Path,
+    args: argparse.Namespace,
+    config: WarehouseConfig,
+    options: dict[str, Any],
+    episodes: list[dict[str, float]],
+    mean: dict[str, float],
+    wall: float,
+) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        cfg = {
+            "planner": args.planner,
+            "planner_options": options,
+            "layout": str(args.layout),
+            "seed": int(args.seed),
+            "episodes": int(args.episodes),
+            "env": to_mapping(config),
+        }
+        (out / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+        row = {"training_step": 0, "env_steps": 0, "wall_time_s": round(wall, 3)}
+        row.update({k: mean.get(k, math.nan) for k in METRIC_COLUMNS[3:]})
+        with (out / "metrics.csv").open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(METRIC_COLUMNS))
+            writer.writeheader()
+            writer.writerow(row)
+        with (out / "episodes.csv").open("w", newline="") as fh:
+            fields = ["episode", "seed", *METRIC_COLUMNS[3:]]
+            writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
+            writer.writeheader()
+            for i, ep in enumerate(episodes):
+                writer.writerow({"episode": i, "seed": args.seed + i, **ep})
+        status = {
+            "state": "finished",
+            "planner": args.planner,
+            "episodes": int(args.episodes),
+            "wall_time_s": round(wall, 3),
+        }
+        (out / "status.json").write_text(json.dumps(status, indent=2) + "\n")
+    except OSError as exc:
+        raise AgvmarlError(f"{out}: cannot write the run directory ({exc.strerror})") from exc
+
+
+def run_bound(args: argparse.Namespace) -> int:
+    config = _warehouse_config(args.overrides)
+    result = throughput_bound(args.layout, config)
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2))
+        return 0
+    r = result
+    print(
+        f"throughput bound on {r.layout}: {r.deliveries:.1f} deliveries per episode "
+        f"({r.binding} bind)"
+    )
+    print(
+        f"  {r.n_agents} AGVs, {r.n_stations} stations ({r.n_pses} PSEs, capacity "
+        f"{r.station_capacity}), pick_steps {r.pick_steps}, max_steps {r.max_steps}"
+    )
+    print(
+        f"  AGVs:     {r.agent_bound:8.1f}  = {r.n_agents} x {r.per_agent:.2f} "
+        f"(cycle >= {r.cycle_lower:.2f} steps in expectation, >= {r.min_cycle} always; "
+        f"first delivery after >= {r.first_cycle_lower:.2f})"
+    )
+    print(
+        f"  stations: {r.station_bound:8.1f}  (PSE service {r.service_bound:.1f}, "
+        f"open-task capacity {r.capacity_bound:.1f})"
+    )
+    if not r.exact_distances:
+        print("  (large layout: Manhattan distances and 1-step TO_SHELF legs, a looser bound)")
+    return 0
