@@ -90,6 +90,10 @@ class TrainConfig:
     total_steps: int = 2000  # training steps
     eval_every: int = 10  # training steps between evaluations (SPEC §8)
     eval_episodes: int = 5  # greedy episodes per evaluation (SPEC §8)
+    # Evaluations simulated together: snapshots of the agent network taken at eval_batch
+    # successive evaluation points run in one batched simulation (same results, ~4x less
+    # simulator time than one small batch per evaluation).
+    eval_batch: int = 8
     log_every: int = 10  # training steps between TensorBoard loss scalars
     checkpoint_every: int = 500  # training steps between checkpoints (and at the end)
 
@@ -110,6 +114,7 @@ class TrainConfig:
             "total_steps",
             "eval_every",
             "eval_episodes",
+            "eval_batch",
             "log_every",
             "checkpoint_every",
         )

@@ -112,7 +112,10 @@ class Learner:
     def losses(self, batch: Chunks) -> dict[str, torch.Tensor]:
         """The loss terms of one batch (tensors; ``loss`` carries the gradient).
 
-        Shapes: S sequences, L trained transitions, N agents, A actions.
+        Scalars: ``loss``, ``loss_local``, ``loss_global``, ``q_taken``, ``q_tot``,
+        ``target_tot``; TD targets (no gradient): ``y_local (S, L, N)``, ``y_tot (S, L)``
+        and the bootstrapped next values ``q_next (S, L, N)``. S sequences, L trained
+        transitions, N agents, A actions.
         """
         cfg, b = self.cfg, self._tensors(batch)
         burn = batch.burn_in
@@ -152,6 +155,7 @@ class Learner:
             td = (q_taken - y) * valid[..., None]
             # Sum over agents of each agent's mean squared TD error (eq. 3, 4).
             out["loss_local"] = (td**2).sum() / n_valid
+            out["y_local"] = y.detach()
             loss = loss + cfg.w_local * out["loss_local"]
         if cfg.w_global > 0:
             assert self.mixer is not None and self.target_mixer is not None
@@ -161,10 +165,12 @@ class Learner:
                 y_tot = b["global_reward"] + cfg.gamma * not_done * q_tot_next
             td = (q_tot - y_tot) * valid
             out["loss_global"] = (td**2).sum() / n_valid
+            out["y_tot"] = y_tot
             out["q_tot"] = (q_tot * valid).sum() / n_valid
             out["target_tot"] = (y_tot * valid).sum() / n_valid
             loss = loss + cfg.w_global * out["loss_global"]
         out["loss"] = loss
+        out["q_next"] = q_next
         return out
 
     def update(self, batch: Chunks) -> dict[str, float]:
@@ -180,7 +186,7 @@ class Learner:
         self.updates += 1
         if self.updates % self.cfg.target_update_interval == 0:
             self.update_targets()
-        stats = {k: float(v.detach()) for k, v in out.items()}
+        stats = {k: float(v.detach()) for k, v in out.items() if v.dim() == 0}
         stats["grad_norm"] = float(norm)
         return stats
 

@@ -36,7 +36,7 @@ def eval_seeds(run_seed: int, first_episode: int, count: int) -> list[int]:
     return [base + i for i in range(count)]
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def greedy_q(
     agent: AgentNetwork, obs: np.ndarray, hidden: torch.Tensor, device: torch.device
 ) -> tuple[np.ndarray, torch.Tensor]:
@@ -184,9 +184,9 @@ class Collector:
         return True
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def greedy_episodes(
-    agent: AgentNetwork,
+    agent: AgentNetwork | Sequence[AgentNetwork],
     env: BatchedEnv,
     seeds: Sequence[int],
     device: torch.device,
@@ -194,18 +194,32 @@ def greedy_episodes(
 ) -> tuple[list[dict[str, float]], float]:
     """Run ``env.num_envs`` greedy episodes (``seeds``, one per env) to their end.
 
+    ``agent`` may be a list of K networks (e.g. snapshots taken at several training steps):
+    network k then controls the k-th of K equal slices of the environments, so K
+    evaluations share one batched simulation. Each network sees only its own slice and the
+    environments are independent, so the results equal K separate evaluations.
+
     Returns per-episode metrics (``env.episode_metrics()`` without ``visits``) and the
     seconds spent inside the environment.
     """
+    agents = [agent] if isinstance(agent, AgentNetwork) else list(agent)
+    B = env.num_envs
+    if B % len(agents):
+        raise ValueError(f"{B} environments do not split evenly over {len(agents)} networks")
+    per = B // len(agents)
     sim = 0.0
     t0 = time.perf_counter()
     env.reset(seed=list(seeds))
     obs = env.observations()
     sim += time.perf_counter() - t0
-    hidden = agent.init_hidden(env.num_envs, device)
-    active = np.ones(env.num_envs, dtype=bool)
+    hidden = [a.init_hidden(per, device) for a in agents]
+    active = np.ones(B, dtype=bool)
     for _ in range(max_steps):
-        q, hidden = greedy_q(agent, obs, hidden, device)
+        q = np.empty((B, env.n_agents, env.n_actions), dtype=np.float32)
+        for k, a in enumerate(agents):
+            q[k * per : (k + 1) * per], hidden[k] = greedy_q(
+                a, obs[k * per : (k + 1) * per], hidden[k], device
+            )
         t0 = time.perf_counter()
         actions, _ = env.choose(q)
         result = env.step(actions)
@@ -217,5 +231,5 @@ def greedy_episodes(
             break
     metrics = env.episode_metrics()
     metrics.pop("visits", None)
-    per_episode = [{k: float(v[i]) for k, v in metrics.items()} for i in range(env.num_envs)]
+    per_episode = [{k: float(v[i]) for k, v in metrics.items()} for i in range(B)]
     return per_episode, sim

@@ -21,6 +21,7 @@ never interrupted, for environments that can be pickled, like ours).
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import math
@@ -149,7 +150,8 @@ class Trainer:
         torch.set_num_threads(cfg.torch_threads())
         torch.manual_seed(cfg.seed)
         self.env = env.make(cfg.num_envs)
-        self.eval_env = env.make(cfg.eval_episodes)
+        self._eval_envs: dict[int, Any] = {}  # batch size -> env batch
+        self.pending: list[dict[str, Any]] = []  # evaluation snapshots not yet run
         e = self.env
         self.shapes = {
             "obs_shape": list(e.obs_shape),
@@ -246,6 +248,7 @@ class Trainer:
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self) -> None:
+        self.flush_evals()  # checkpoints never hold pending evaluations
         t0 = time.perf_counter()
         cfg_map = to_mapping(self.cfg)
         ckpt.save(
@@ -325,30 +328,48 @@ class Trainer:
             csv.writer(f).writerows(keep)
 
     # ------------------------------------------------------------------ evaluation
-    def evaluate(self) -> dict[str, float]:
-        cfg = self.cfg
-        t0 = time.perf_counter()
-        seeds = eval_seeds(cfg.seed, self.evals * cfg.eval_episodes, cfg.eval_episodes)
-        self.learner.agent.eval()
-        episodes, sim = greedy_episodes(self.learner.agent, self.eval_env, seeds, self.device)
-        self.learner.agent.train()
+    def evaluate(self) -> None:
+        """Snapshot the agent network now; snapshots are evaluated ``eval_batch`` at a time
+        (:meth:`flush_evals`), each on its own seeds, so batching never changes a result."""
+        snap = copy.deepcopy(self.learner.agent).eval().requires_grad_(False)
+        self.pending.append(
+            {
+                "agent": snap,
+                "index": self.evals,
+                "training_step": self.step,
+                "env_steps": self.collector.env_steps,
+                "wall_time_s": round(self.wall_time(), 3),
+            }
+        )
         self.evals += 1
+        if len(self.pending) >= self.cfg.eval_batch:
+            self.flush_evals()
+
+    def flush_evals(self) -> None:
+        """Run the pending evaluations in one batched simulation; write their rows."""
+        if not self.pending:
+            return
+        cfg, E = self.cfg, self.cfg.eval_episodes
+        t0 = time.perf_counter()
+        K = len(self.pending)
+        if K not in self._eval_envs:
+            self._eval_envs[K] = self.spec.make(K * E)
+        seeds = [s for p in self.pending for s in eval_seeds(cfg.seed, p["index"] * E, E)]
+        episodes, sim = greedy_episodes(
+            [p["agent"] for p in self.pending], self._eval_envs[K], seeds, self.device
+        )
         self.timers.eval_sim += sim
         self.timers.eval += time.perf_counter() - t0
-        means = mean_metrics(episodes)
-        row = {
-            "training_step": self.step,
-            "env_steps": self.collector.env_steps,
-            "wall_time_s": round(self.wall_time(), 3),
-            **means,
-        }
-        self._append_metrics(row)
-        self.last_eval = means
-        if self.writer is not None:
-            for k, v in means.items():
-                if math.isfinite(v):
-                    self.writer.add_scalar(f"eval/{k}", v, self.step)
-        return means
+        for k, p in enumerate(self.pending):
+            means = mean_metrics(episodes[k * E : (k + 1) * E])
+            row = {key: p[key] for key in ("training_step", "env_steps", "wall_time_s")}
+            self._append_metrics({**row, **means})
+            self.last_eval = means
+            if self.writer is not None:
+                for key, v in means.items():
+                    if math.isfinite(v):
+                        self.writer.add_scalar(f"eval/{key}", v, p["training_step"])
+        self.pending = []
 
     # ------------------------------------------------------------------ the loop
     def run(self, stop_at: int | None = None) -> dict[str, Any]:
@@ -399,6 +420,8 @@ class Trainer:
                         last_log = self._log(eps, last_log)
                     if self.step % cfg.eval_every == 0:
                         self.evaluate()
+                        if not self.pending:  # a batch of evaluations was just written
+                            self._write_status("running")
                     if self.step % cfg.checkpoint_every == 0 and self.step < cfg.total_steps:
                         self.save_checkpoint()
                         self._write_status("running")
