@@ -126,7 +126,12 @@ def final_table(
     rows = []
     for layout, by_algo in group_runs(list(runs)).items():
         for algo, group in by_algo.items():
-            last = [float(r.metrics["training_step"][-1]) for r in group if r.n_evals]
+            # Planners are not trained: no final step to show.
+            last = [
+                float(r.metrics["training_step"][-1])
+                for r in group
+                if r.n_evals and not r.is_planner
+            ]
             stats = {
                 m: summarize([final_values(r, m, window) for r in group], confidence)
                 for m in metrics
@@ -346,7 +351,7 @@ def _draw_panel(
         if vals.size:
             lo, hi = float(vals.min()), float(vals.max())
             pad = 0.06 * (hi - lo or abs(hi) or 1.0)
-            ax.set_ylim(lo - pad, hi + pad)
+            ax.set_ylim(max(0.0, lo - pad), hi + pad)  # a path is never shorter than 0
     if xmax > 0:
         ax.set_xlim(0, xmax)
     ax.xaxis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))

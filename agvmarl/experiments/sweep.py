@@ -278,7 +278,7 @@ def _command_argv(spec: RunSpec) -> list[str]:
     put("seed", spec.seed, ["--seed"])
     if spec.preset:
         put("preset", spec.preset, ["--preset"])
-    for text in spec.overrides:
+    for text in _overrides_for(spec):
         if "--set" not in options:
             raise AgvmarlError(f"agvmarl {command} has no --set for {text!r}")
         argv.extend(["--set", text])
@@ -286,6 +286,8 @@ def _command_argv(spec: RunSpec) -> list[str]:
     if out_flag is None:
         raise AgvmarlError(f"agvmarl {command} has no --out option")
     argv.extend([out_flag, spec.run_dir])
+    if "--no-progress" in options:  # a progress bar only garbles the log file
+        argv.append("--no-progress")
     if spec.resume:
         if "--resume" in options:
             argv.append("--resume")
@@ -296,6 +298,18 @@ def _command_argv(spec: RunSpec) -> list[str]:
                 file=sys.stderr,
             )
     return argv
+
+
+def _overrides_for(spec: RunSpec) -> list[str]:
+    """The ``--set`` values a run's command understands.
+
+    Learners take them all. ``agvmarl baseline``'s ``--set`` holds warehouse options only,
+    which the learners spell ``env.KEY``: those are passed on without the prefix and the
+    learner-only keys (``lr``, ``total_steps``, …) are left out.
+    """
+    if not spec.is_planner:
+        return list(spec.overrides)
+    return [text[len("env.") :] for text in spec.overrides if text.startswith("env.")]
 
 
 @contextlib.contextmanager
@@ -531,10 +545,11 @@ def write_manifest(
         old = yaml.safe_load(path.read_text()) or {}
         for key, new in (
             ("preset", preset),
-            ("overrides", list(overrides)),
+            ("overrides", sorted(overrides)),
             ("synthetic", synthetic),
         ):
-            if old.get(key) != new:
+            was = sorted(old.get(key) or []) if key == "overrides" else old.get(key)
+            if was != new:
                 raise ConfigError(
                     f"{out} was swept with {key}={old.get(key)!r}, not {new!r}; "
                     "use another --out to compare configurations"

@@ -148,6 +148,30 @@ def test_train_command_follows_the_learners_options(monkeypatch, tmp_path):
         sweep._command_argv(spec)
 
 
+def test_baseline_command_gets_only_warehouse_options(monkeypatch, tmp_path):
+    p = argparse.ArgumentParser(prog="agvmarl baseline")
+    for flag in ("--planner", "--layout", "--seed", "--out"):
+        p.add_argument(flag)
+    p.add_argument("--set", action="append")
+    monkeypatch.setattr(sweep, "_subcommand", lambda name: p)
+    spec = sweep.RunSpec(
+        "planner:pibt", "large", 2, str(tmp_path), None, ("lr=0.1", "env.max_steps=50"), resume=True
+    )
+    assert sweep._command_argv(spec) == [
+        "baseline",
+        "--planner",
+        "pibt",
+        "--layout",
+        "large",
+        "--seed",
+        "2",
+        "--set",
+        "max_steps=50",
+        "--out",
+        str(tmp_path),
+    ]
+
+
 def test_run_one_shells_out_and_logs(monkeypatch, tmp_path):
     spec = sweep.RunSpec("qmix", "small", 0, str(tmp_path / "run"), threads=1)
     monkeypatch.setattr(
