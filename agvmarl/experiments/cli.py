@@ -171,6 +171,8 @@ def _run_grid(
         run_fn = synthetic_run_fn
     else:
         sweep.check_algos(algos)
+        if any(not a.startswith("planner:") for a in algos):
+            sweep.check_preset(preset)
     specs = sweep.build_grid(
         algos, layouts, seeds, out, preset, args.overrides, threads=_threads(args.workers)
     )
@@ -232,6 +234,16 @@ def paper_grid(
     return algos, ["small", "large"], [0, 1, 2, 3, 4], "paper"
 
 
+# Budget of ``reproduce --quick`` when the learners ship no ``quick`` preset.
+QUICK_OVERRIDES = ("total_steps=200", "eval_every=10")
+
+
+def sweep_presets() -> tuple[str, ...] | None:
+    from agvmarl.experiments.sweep import learner_presets
+
+    return learner_presets()
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from agvmarl.experiments import heatmap, replay, sources
     from agvmarl.experiments.report import write_report
@@ -243,6 +255,16 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         f"reproduce: {', '.join(algos)} on {', '.join(layouts)}, seeds "
         f"{seeds[0]}-{seeds[-1]}, preset {preset} -> {out}"
     )
+    presets = sweep_presets()
+    if not args.synthetic and presets is not None and preset not in presets:
+        # The learners have no such run preset (yet): keep the grid, shrink the budget.
+        extra = QUICK_OVERRIDES if args.quick else ()
+        print(
+            f"reproduce: the learners have no {preset!r} preset; using their defaults"
+            + (f" with {' '.join(extra)}" if extra else "")
+        )
+        preset = None
+        args.overrides = [*extra, *args.overrides]
     status = _run_grid(out, algos, layouts, seeds, preset, args)
     # The paper's Fig. 5: its algorithm against IQL on the large layout (small when quick).
     layout = layouts[-1]

@@ -150,6 +150,25 @@ def available_planners() -> tuple[str, ...]:
     return tuple(func()) if callable(func) else PAPER_PLANNERS
 
 
+def learner_presets() -> tuple[str, ...] | None:
+    """Run presets the learners ship (``quick``, ``paper``…), or None when unknown."""
+    try:
+        from agvmarl.learn.config import preset_names
+
+        return tuple(preset_names()[1])
+    except Exception:  # absent or half-built learners: cannot tell
+        return None
+
+
+def check_preset(preset: str | None) -> None:
+    """ConfigError for a run preset the learners do not have (before any run starts)."""
+    known = learner_presets()
+    if preset is not None and known is not None and preset not in known:
+        raise ConfigError(
+            f"unknown preset {preset!r}; the learners offer: {', '.join(known) or 'none'}"
+        )
+
+
 def check_algos(algos: Sequence[str]) -> None:
     """ConfigError for an algorithm or planner name nobody provides."""
     known = learner_algos()
