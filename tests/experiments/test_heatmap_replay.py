@@ -45,13 +45,9 @@ def test_sources_errors(tmp_path):
     with pytest.raises(AgvmarlError, match="no such run directory"):
         sources.resolve(str(tmp_path / "missing"))
     (tmp_path / "config.yaml").write_text("algo: qmix\nlayout: small\nseed: 0\n")
-    try:
-        import agvmarl.learn as learn
-    except ImportError:
-        learn = None
-    if learn is None or not hasattr(learn, "load_policy"):
-        with pytest.raises(AgvmarlError, match="needs"):
-            sources.resolve(str(tmp_path))
+    # No learners yet, or no checkpoint: either way one AgvmarlError, never a traceback.
+    with pytest.raises(AgvmarlError):
+        sources.resolve(str(tmp_path))
 
 
 def test_replay_gif_and_html(tmp_path):
