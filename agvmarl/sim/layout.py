@@ -197,7 +197,7 @@ def _validate(codes: np.ndarray, name: str) -> Layout:
             row=int(r) + 1,
             col=int(c) + 1,
         )
-    # A loaded AGV must get from every storage cell to an aisle: not enclosed by shelves only.
+    _check_loaded_routes(codes, name)
     return Layout(
         name=name,
         codes=codes,
@@ -208,6 +208,48 @@ def _validate(codes: np.ndarray, name: str) -> Layout:
         pse_station=np.asarray(pse_station, dtype=np.int64),
         n_stations=len(pickers),
     )
+
+
+def _check_loaded_routes(codes: np.ndarray, name: str) -> None:
+    """A loaded AGV must get between every storage cell and every entrance without crossing
+    storage (any storage cell may hold a shelf, and a loaded AGV cannot pass a shelf).
+
+    Checked on the static graph of non-storage passable cells (aisles, chargers, entrances):
+    all entrances lie in one component of it, and every storage cell touches that component.
+    """
+    rows, cols = codes.shape
+    storage = (codes == SHELF) | (codes == EMPTY_STORAGE)
+    free = (codes != WALL) & (codes != PICKER) & ~storage
+    pses = [tuple(int(v) for v in p) for p in np.argwhere(codes == PSE)]
+    seen = np.zeros_like(free)
+    start = pses[0]
+    seen[start] = True
+    queue = deque([start])
+    while queue:
+        r, c = queue.popleft()
+        for rr, cc in _neighbours(r, c, rows, cols):
+            if free[rr, cc] and not seen[rr, cc]:
+                seen[rr, cc] = True
+                queue.append((rr, cc))
+    for r, c in pses[1:]:
+        if not seen[r, c]:
+            raise LayoutError(
+                name,
+                f"entrance 'E' cannot be reached by a loaded AGV from the entrance at row "
+                f"{start[0] + 1}, column {start[1] + 1} without crossing storage cells",
+                row=r + 1,
+                col=c + 1,
+            )
+    for r, c in np.argwhere(storage):
+        if not any(seen[rr, cc] for rr, cc in _neighbours(int(r), int(c), rows, cols)):
+            raise LayoutError(
+                name,
+                f"storage cell {CODE_TO_CHAR[int(codes[r, c])]!r} has no neighbouring aisle that "
+                "leads to the picking stations: a loaded AGV could never bring its shelf there "
+                "or take it away",
+                row=int(r) + 1,
+                col=int(c) + 1,
+            )
 
 
 def load_layout(spec: str | Path | Layout) -> Layout:
@@ -246,7 +288,8 @@ def generate_layout(
 
     Charging cells line the top row, picking stations the bottom (``E`` above a ``P`` set in a
     wall row). ``empty_fraction`` of the storage cells (at least one) start without a shelf,
-    chosen with ``seed``.
+    chosen with ``seed``. Blocks of at least 3 x 3 cells are rejected: their inner cells
+    would be enclosed by storage, out of reach of a loaded AGV.
 
     Returns a validated :class:`Layout` of ``(block_rows*(block_height+1)+3) x
     (block_cols*(block_width+1)+1)`` cells.
@@ -263,6 +306,12 @@ def generate_layout(
             raise LayoutError("<generated>", f"{label} must be >= {low}, got {value}")
     if not 0.0 <= empty_fraction < 1.0:
         raise LayoutError("<generated>", f"empty_fraction must be in [0, 1), got {empty_fraction}")
+    if block_height >= 3 and block_width >= 3:
+        raise LayoutError(
+            "<generated>",
+            f"blocks of {block_height}x{block_width} enclose their inner storage cells (a loaded "
+            "AGV could not reach them); make block_height or block_width at most 2",
+        )
     cols = block_cols * (block_width + 1) + 1
     rows = block_rows * (block_height + 1) + 3  # charger row, blocks+aisles, PSE row, wall row
     if chargers > cols:

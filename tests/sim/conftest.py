@@ -23,7 +23,7 @@ def layouts(draw: st.DrawFn) -> Layout:
     while block_rows * (block_height + 1) + 3 > 20:
         block_rows -= 1
     block_cols = draw(st.integers(1, 5))
-    block_width = draw(st.integers(1, 3))
+    block_width = draw(st.integers(1, 3 if block_height < 3 else 2))  # 3x3 blocks enclose cells
     while block_cols * (block_width + 1) + 1 > 20:
         block_cols -= 1
     cols = block_cols * (block_width + 1) + 1

@@ -23,6 +23,8 @@ BAD = {
     "P without E": ("C.so\n..s.\n.E..\n.P#P\n", 4, 4),
     "unreachable cell": ("C.so\n..s.\n.E.#\n.P#.\n", 4, 4),
     "unreachable storage": ("C.so\n..s#\n.E#s\n.P##\n", 3, 4),
+    "storage enclosed by storage": ("C...\n.sss\n.sss\n.sos\n....\n.E..\n.P##\n", 3, 3),
+    "entrance only behind storage": ("C..s.\n.E.sE\n.P.sP\n...o.\n", 2, 5),
     "no empty storage": ("C.ss\n..s.\n.E..\n.P##\n", None, None),
     "no shelves": ("C.oo\n..o.\n.E..\n.P##\n", None, None),
     "no charger": ("..so\n..s.\n.E..\n.P##\n", None, None),
@@ -96,6 +98,7 @@ def test_parse_layout_names_the_source() -> None:
         {"empty_fraction": 1.0},
         {"chargers": 99},
         {"stations": 9},
+        {"block_height": 3, "block_width": 3},
     ],
 )
 def test_generate_layout_rejects_bad_parameters(kwargs: dict) -> None:

@@ -24,7 +24,7 @@ from simcheck import (
 )
 
 from agvmarl.sim.core import WarehouseBatch
-from agvmarl.sim.layout import Layout
+from agvmarl.sim.layout import Layout, parse_layout
 
 POLICIES = ("random", "crowd", "swap", "state_mask", "choose", "epsilon", "greedy")
 SLOW = settings(
@@ -292,8 +292,6 @@ def _toward(s, i: int, cell: tuple[int, int]) -> int:
 
 def test_swaps_blocked_and_following_depends_on_order() -> None:
     """Hand-made SPEC §4 situations: two AGVs side by side on the charging row."""
-    from agvmarl.sim.layout import parse_layout
-
     layout = parse_layout("CC..\n....\n.so.\n.E..\n.P##\n", name="line")
     core = WarehouseBatch(layout, num_envs=1, station_capacity=1)
     grid = Grid(core)
@@ -330,8 +328,6 @@ def test_swaps_blocked_and_following_depends_on_order() -> None:
 
 @pytest.mark.parametrize("first", [0, 1])
 def test_contended_cell_goes_to_the_first_in_order(first: int) -> None:
-    from agvmarl.sim.layout import parse_layout
-
     layout = parse_layout("C.C.\n....\n.so.\n.E..\n.P##\n", name="fork")
     core = WarehouseBatch(layout, num_envs=1, station_capacity=1)
     core.reset(seed=1)
@@ -342,3 +338,26 @@ def test_contended_cell_goes_to_the_first_in_order(first: int) -> None:
     after = snap(core)
     assert after.pos[first] == (0, 1) and after.pos[1 - first] == s.pos[1 - first]
     assert result.overridden[0].tolist() == [i != first for i in range(2)]
+
+
+def test_step_with_a_new_order_after_choose_uses_the_new_order() -> None:
+    """Regression: step(order=...) must not reuse the fixed point choose() found under the
+    previous order for the same actions."""
+    layout = parse_layout("CC..\n....\n.so.\n.E..\n.P##\n", name="line")
+    core = WarehouseBatch(layout, num_envs=1, station_capacity=1)
+    grid = Grid(core)
+    for seed in range(200):
+        core.reset(seed=seed)
+        s = snap(core)
+        left, right = sorted(range(2), key=lambda i: s.pos[i][1])
+        if s.order == [right, left]:
+            break
+    scores = np.zeros((1, 2, 5))
+    scores[0, left, _toward(s, left, (0, 1))] = 1.0  # follow the leader ...
+    scores[0, right, _toward(s, right, (0, 2))] = 1.0  # ... who moves on
+    actions, _ = core.choose(scores)  # valid in the core's order [right, left]
+    s.order = [left, right]  # but the step is executed with the follower first
+    masks, final = reference_masks(grid, s, actions[0].tolist())
+    result = core.step(actions, order=np.array([s.order]))
+    assert snap(core).pos == final  # left must STOP: (0, 1) is held by a later AGV
+    assert result.overridden[0, left]
