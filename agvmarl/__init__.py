@@ -9,9 +9,13 @@ from __future__ import annotations
 from typing import Any
 
 __version__ = "0.1.0"
-__all__ = ["__version__", "env", "parallel_env"]
+__all__ = ["__version__", "env", "parallel_env", "train"]
 
-_LAZY = {"env": "agvmarl.pettingzoo_env", "parallel_env": "agvmarl.pettingzoo_env"}
+_LAZY = {
+    "env": "agvmarl.pettingzoo_env",
+    "parallel_env": "agvmarl.pettingzoo_env",
+    "train": "agvmarl.learn.api",  # torch is imported on first use only
+}
 
 
 def __getattr__(name: str) -> Any:

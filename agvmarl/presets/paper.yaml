@@ -1,0 +1,2 @@
+# Placeholder, tuned below.
+total_steps: 3000

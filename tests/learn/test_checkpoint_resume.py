@@ -1,0 +1,117 @@
+"""Checkpoints: model round trip, errors, and resume equivalence."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from agvmarl.errors import CheckpointError, ConfigError
+from agvmarl.learn import load_policy
+from agvmarl.learn.config import resolve_config
+from agvmarl.learn.envs import env_factory
+from agvmarl.learn.trainer import Trainer
+
+from .conftest import TINY
+
+
+def trainer(out: Path, resume: bool = False, **over: object) -> Trainer:
+    cfg = resolve_config("qmix-local", overrides={**TINY, **over})
+    return Trainer(cfg, env_factory(cfg.layout, cfg.env), out, resume=resume, progress=False)
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    with (path / "metrics.csv").open(newline="") as f:
+        out = list(csv.DictReader(f))
+    for r in out:
+        r.pop("wall_time_s")
+    return out
+
+
+def test_run_directory_contents(tmp_path: Path) -> None:
+    status = trainer(tmp_path / "r").run()
+    r = tmp_path / "r"
+    assert status["state"] == "finished" and status["training_step"] == TINY["total_steps"]
+    for name in (
+        "config.yaml",
+        "metrics.csv",
+        "status.json",
+        "checkpoints/model.pt",
+        "checkpoints/last.pt",
+    ):
+        assert (r / name).is_file(), name
+    assert any((r / "tb").iterdir())
+    header = (r / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["training_step", "env_steps", "wall_time_s"]
+    assert {
+        "episode_reward",
+        "deliveries",
+        "avg_path_length",
+        "path_optimality",
+        "idle_fraction",
+        "overridden_actions",
+        "collisions",
+    } <= set(header)
+    steps = [int(x["training_step"]) for x in rows(r)]
+    assert steps == list(range(0, TINY["total_steps"] + 1, TINY["eval_every"]))
+    with pytest.raises(ConfigError, match="already holds a run"):
+        trainer(r)
+
+
+def test_checkpoint_save_load_gives_identical_q_values(tmp_path: Path) -> None:
+    t = trainer(tmp_path / "r")
+    t.run()
+    policy = load_policy(tmp_path / "r")
+    env = env_factory("small", {"max_steps": 20}).make(3)
+    env.reset(seed=7)
+    with torch.no_grad():
+        obs = torch.from_numpy(env.observations())
+        expected, _ = t.learner.agent(obs, t.learner.agent.init_hidden(3))
+    policy.reset(env)
+    np.testing.assert_array_equal(policy.q_values(env), expected.numpy())
+    actions, order = policy.act(env)
+    assert actions.shape == (3, env.n_agents) and order is None
+
+
+def test_missing_and_corrupted_checkpoints(tmp_path: Path) -> None:
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_policy(tmp_path)
+    with pytest.raises(CheckpointError, match="no checkpoint to resume"):
+        trainer(tmp_path / "none", resume=True)
+    trainer(tmp_path / "r").run()
+    last = tmp_path / "r" / "checkpoints" / "last.pt"
+    last.write_bytes(last.read_bytes()[:1000])  # truncated
+    with pytest.raises(CheckpointError, match="corrupted"):
+        trainer(tmp_path / "r", resume=True)
+    with pytest.raises(CheckpointError, match="does not match"):
+        # A different network width cannot load this run's weights.
+        from agvmarl.learn.api import Run
+
+        model = tmp_path / "r" / "checkpoints" / "model.pt"
+        d = torch.load(model, weights_only=False)
+        d["config"]["rnn_hidden"] = 32
+        torch.save(d, model)
+        Run(tmp_path / "r")
+
+
+def test_resume_gives_the_same_results_as_an_uninterrupted_run(tmp_path: Path) -> None:
+    full = trainer(tmp_path / "full")
+    full.run()
+    part = trainer(tmp_path / "part")
+    status = part.run(stop_at=3)  # like Ctrl-C after training step 3
+    assert status["state"] == "interrupted" and status["training_step"] == 3
+    resumed = trainer(tmp_path / "part", resume=True)
+    assert resumed.step == 3
+    assert resumed.run()["state"] == "finished"
+    assert rows(tmp_path / "part") == rows(tmp_path / "full")
+    for a, b in zip(
+        full.learner.agent.parameters(), resumed.learner.agent.parameters(), strict=True
+    ):
+        assert torch.equal(a, b)
+    for a, b in zip(
+        full.learner.mixer.parameters(), resumed.learner.mixer.parameters(), strict=True
+    ):
+        assert torch.equal(a, b)

@@ -1,0 +1,108 @@
+"""Typed config, presets as data, and one-line errors from the CLI."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from agvmarl.cli import main
+from agvmarl.errors import ConfigError
+from agvmarl.learn.config import TrainConfig, algo_preset, preset_names, resolve_config
+
+
+def test_defaults_follow_spec() -> None:
+    cfg = TrainConfig()
+    assert (cfg.algo, cfg.mixer, cfg.w_global, cfg.w_local) == ("qmix-local", "qmix", 1.0, 1.0)
+    assert (cfg.eval_every, cfg.eval_episodes) == (10, 5)
+    assert cfg.double_q
+
+
+def test_presets_are_data() -> None:
+    algos, runs = preset_names()
+    assert set(algos) == {"iql", "vdn", "vdn-local", "qmix", "qmix-local"}
+    assert {"quick", "paper"} <= set(runs)
+    for name in algos:
+        assert set(algo_preset(name)) <= {"mixer", "w_global", "w_local"}
+    presets_dir = Path(__file__).parents[2] / "agvmarl" / "presets"
+    data = yaml.safe_load((presets_dir / "iql.yaml").read_text())
+    assert data == {"mixer": "none", "w_global": 0.0, "w_local": 1.0}
+
+
+def test_resolution_order_and_dotted_keys() -> None:
+    cfg = resolve_config("iql", preset="quick", overrides={"lr": 0.01, "env.pick_steps": 5})
+    assert cfg.algo == "iql" and cfg.mixer == "none" and cfg.lr == 0.01
+    assert cfg.env == {"pick_steps": 5}
+    assert resolve_config(overrides={"algo": "vdn", "preset": "quick"}).mixer == "vdn"
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"learning_rate": 0.1}, "unknown config key learning_rate"),
+        ({"lr": "fast"}, "lr: expected a number"),
+        ({"lr": -1.0}, "lr must be > 0"),
+        ({"mixer": "attention"}, "mixer"),
+        ({"batch_size": 0}, "batch_size must be >= 1"),
+        ({"mixer": "none"}, "mixer=none"),
+        ({"double_q": "yes"}, "double_q: expected true or false"),
+    ],
+)
+def test_bad_keys_and_values_are_named(overrides: dict, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        resolve_config("qmix-local", overrides=overrides)
+
+
+def test_unknown_algo_and_preset() -> None:
+    with pytest.raises(ConfigError, match="unknown algo 'qmax'.*qmix-local"):
+        resolve_config("qmax")
+    with pytest.raises(ConfigError, match="unknown preset 'slow'"):
+        resolve_config("qmix", preset="slow")
+
+
+def _cli(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    code = main(args)
+    err = capsys.readouterr().err.strip()
+    return code, err
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--algo", "qmax"], "unknown algo 'qmax'"),
+        (["--set", "lr_x=1"], "unknown config key lr_x"),
+        (["--set", "lr"], "not of the form key=value"),
+        (["--set", "env.pick_stepz=3"], "env.pick_stepz"),
+        (["--layout", "nowhere.txt"], "nowhere.txt"),
+    ],
+)
+def test_cli_train_errors_are_one_line(
+    args: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, err = _cli(["train", "--out", str(tmp_path / "r"), "--no-progress", *args], capsys)
+    assert code == 2
+    assert err.startswith("agvmarl: error:") and message in err and "\n" not in err
+
+
+def test_cli_checkpoint_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, err = _cli(["eval", str(tmp_path)], capsys)
+    assert code == 2 and "no checkpoint" in err and "\n" not in err
+    code, err = _cli(["train", "--out", str(tmp_path), "--resume", "--no-progress"], capsys)
+    assert code == 2 and "no run to resume" in err
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "model.pt").write_bytes(b"not a checkpoint")
+    code, err = _cli(["eval", str(tmp_path)], capsys)
+    assert code == 2 and "corrupted" in err and "\n" not in err
+
+
+def test_help_does_not_import_torch() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, agvmarl.cli; agvmarl.cli.build_parser(); import agvmarl; "
+        "print('torch' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
