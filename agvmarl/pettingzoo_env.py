@@ -104,14 +104,16 @@ class _WarehouseMixin:
         high = np.ones(core.obs_shape, dtype=np.float32)
         if core.config.distance == "shortest":
             high[1] = max(1.0, (core.n_cells + 1) / core.norm)
-        obs_space = spaces.Dict(
-            {
-                "observation": spaces.Box(0.0, high, shape=core.obs_shape, dtype=np.float32),
-                "action_mask": spaces.Box(0, 1, shape=(N_ACTIONS,), dtype=np.int8),
-            }
-        )
         # One space object per agent so that seeding one does not seed the others.
-        self.observation_spaces = {a: _copy_space(obs_space) for a in self.possible_agents}
+        self.observation_spaces = {
+            a: spaces.Dict(
+                {
+                    "observation": spaces.Box(0.0, high, shape=core.obs_shape, dtype=np.float32),
+                    "action_mask": spaces.Box(0, 1, shape=(N_ACTIONS,), dtype=np.int8),
+                }
+            )
+            for a in self.possible_agents
+        }
         self.action_spaces = {a: spaces.Discrete(N_ACTIONS) for a in self.possible_agents}
         self.state_space = spaces.Box(0.0, 1.0, shape=core.state_shape, dtype=np.float32)
 
@@ -159,15 +161,6 @@ class _WarehouseMixin:
 
     def close(self) -> None:
         return None
-
-
-def _copy_space(space: spaces.Dict) -> spaces.Dict:
-    return spaces.Dict(
-        {
-            k: spaces.Box(v.low, v.high, shape=v.shape, dtype=v.dtype)
-            for k, v in space.spaces.items()
-        }
-    )
 
 
 def _episode_info(core: WarehouseBatch) -> dict[str, Any]:
@@ -244,10 +237,10 @@ class WarehouseAECEnv(_WarehouseMixin, AECEnv):
     ) -> None:
         super().__init__()
         self._setup(layout, seed, render_mode, options)
-        self.agents = []
+        self.agents: list[str] = []
         self._committed = np.full((1, self.core.n_agents), -1, dtype=np.int64)
         self._turn = 0
-        self._obs: np.ndarray | None = None
+        self._obs = np.zeros((self.core.n_agents, *self.core.obs_shape), dtype=np.float32)
         self._masks: np.ndarray | None = None
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> None:

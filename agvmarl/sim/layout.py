@@ -177,7 +177,7 @@ def _validate(codes: np.ndarray, name: str) -> Layout:
     # Reachability of every passable cell from the charging cells (unloaded AGV).
     passable = (codes != WALL) & (codes != PICKER)
     seen = np.zeros_like(passable)
-    queue = deque()
+    queue: deque[tuple[int, int]] = deque()
     for cell in chargers:
         r, c = divmod(int(cell), cols)
         seen[r, c] = True

@@ -10,7 +10,7 @@ text (the legend) uses Pillow when it is installed and is left out otherwise.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -360,15 +360,18 @@ def _add_legend(img: np.ndarray, core: WarehouseBatch, b: int, s: int) -> np.nda
     sw = int(font_px * 0.9)
     # Lay out "swatch NAME" items in as many lines as the width needs.
     items = [(STATUS_COLOURS[i], STATUS_NAMES[i]) for i in range(len(STATUS_NAMES))]
+    font: Any = None
     try:
         from PIL import Image, ImageDraw, ImageFont
 
         font = ImageFont.load_default(size=font_px)
         measure = ImageDraw.Draw(Image.new("RGB", (1, 1))).textlength
     except Exception:  # Pillow missing or without a usable font: swatches only
-        font, measure = None, None
+        font = None
     pad = max(6, s // 4)
-    x, lines, row_items = pad, [], []
+    x = pad
+    lines: list[list[tuple[int, np.ndarray, str]]] = []
+    row_items: list[tuple[int, np.ndarray, str]] = []
     for colour, name in items:
         w = sw + 6 + (int(measure(name, font=font)) if font is not None else 0) + 2 * pad
         if row_items and x + w > width:
