@@ -28,6 +28,19 @@ class WarehouseConfig:
     view_size: int = 9
 
     def validate(self) -> None:
+        for key in (
+            "n_agents",
+            "station_capacity",
+            "pick_steps",
+            "max_steps",
+            "state_size",
+            "view_size",
+        ):
+            value = getattr(self, key)
+            if value is None and key in ("n_agents", "station_capacity"):
+                continue
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ConfigError(f"{key} must be an integer, got {value!r}")
         if self.n_agents is not None and self.n_agents < 1:
             raise ConfigError(f"n_agents must be >= 1, got {self.n_agents}")
         if self.station_capacity is not None and self.station_capacity < 1:
