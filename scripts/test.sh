@@ -9,4 +9,4 @@ if [ -x scripts/install_browser.sh ]; then
   ./scripts/install_browser.sh
 fi
 .venv/bin/ruff check .
-.venv/bin/python -m pytest -q -p no:cacheprovider
+.venv/bin/python -m pytest -p no:cacheprovider
