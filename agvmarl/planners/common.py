@@ -111,9 +111,18 @@ class Distances:
     cells free of shelves *now* replaces it for that AGV and step.
     """
 
+    # Layouts up to this many cells keep a table with one row per (target, load) key (lazy
+    # rows, (2*cells, cells+1) int32), so that every lookup of a step is one gather.
+    TABLE_CELLS = 1024
+
     def __init__(self, env: WarehouseBatch) -> None:
         self.env = env
         self.big = unreachable_threshold(env)
+        HW = env.n_cells
+        self._table: np.ndarray | None = None
+        if HW <= self.TABLE_CELLS:
+            self._table = np.full((2 * HW, HW + 1), self.big + 1, dtype=np.int32)
+            self._ready = np.zeros(2 * HW, dtype=bool)
 
     def row(self, target: int, loaded: bool) -> np.ndarray:
         """``(n_cells,)`` static distances to ``target``."""
@@ -131,17 +140,16 @@ class Distances:
         has = env.target >= 0
         if not has.any():
             return out
-        b_idx, n_idx = np.nonzero(has)
-        keys = env.target[b_idx, n_idx] * 2 + env.loaded[b_idx, n_idx]
-        uniq, inverse = np.unique(keys, return_inverse=True)
-        order = np.argsort(inverse, kind="stable")
-        bounds = np.searchsorted(inverse[order], np.arange(uniq.size + 1))
-        safe = np.minimum(cells, env.n_cells - 1)
-        for u, key in enumerate(uniq.tolist()):
-            sel = order[bounds[u] : bounds[u + 1]]
-            bb, nn = b_idx[sel], n_idx[sel]
-            row = self.row(key // 2, bool(key % 2))
-            out[bb, nn] = row[safe[bb, nn]]
+        if self._table is not None:
+            keys = np.where(has, env.target * 2 + env.loaded, 0)
+            missing = np.unique(keys[has][~self._ready[keys[has]]])
+            for key in missing.tolist():
+                self._table[key, : env.n_cells] = self.row(key // 2, bool(key % 2))
+                self._ready[key] = True
+            out = self._table[keys[..., None], cells].astype(np.int64)
+            out[~has] = 0
+        else:
+            out = self._gather_by_key(cells, has)
         out = np.where(cells >= env.n_cells, self.big + 1, np.minimum(out, self.big + 1))
         # Loaded AGVs whose target the static graph cannot reach from here: dynamic BFS.
         stuck = has & env.loaded & (out[..., 4] > self.big)
@@ -152,6 +160,22 @@ class Distances:
                 self.big + 1,
                 dyn[np.minimum(cells[b, n], env.n_cells - 1)],
             )
+        return out
+
+    def _gather_by_key(self, cells: np.ndarray, has: np.ndarray) -> np.ndarray:
+        """Large layouts: one fancy index per distinct (target, load) key."""
+        env = self.env
+        out = np.zeros(cells.shape, dtype=np.int64)
+        b_idx, n_idx = np.nonzero(has)
+        keys = env.target[b_idx, n_idx] * 2 + env.loaded[b_idx, n_idx]
+        uniq, inverse = np.unique(keys, return_inverse=True)
+        order = np.argsort(inverse, kind="stable")
+        bounds = np.searchsorted(inverse[order], np.arange(uniq.size + 1))
+        safe = np.minimum(cells, env.n_cells - 1)
+        for u, key in enumerate(uniq.tolist()):
+            sel = order[bounds[u] : bounds[u + 1]]
+            bb, nn = b_idx[sel], n_idx[sel]
+            out[bb, nn] = self.row(key // 2, bool(key % 2))[safe[bb, nn]]
         return out
 
     def dynamic(self, b: int, target: int) -> np.ndarray:

@@ -10,14 +10,16 @@ from __future__ import annotations
 import numpy as np
 
 from agvmarl.planners.common import Distances, candidate_cells, episode_seed
-from agvmarl.sim.core import MOVE_DIR, N_ACTIONS, STOP, WarehouseBatch
+from agvmarl.sim.core import MOVE_DIR, N_ACTIONS, PICKING, STOP, WarehouseBatch
 
 
 class GreedyPlanner:
     """Greedy descent of the shortest-path distance.
 
     Score of an action = distance now − distance after it (+1 closer, 0 for STOP, −1
-    farther), plus a random tie-breaker below 0.5. An AGV without a target stops.
+    farther), plus a random tie-breaker below 0.5. An AGV without a target (WAITING) stops,
+    unless it stands on the target of another AGV or on the cell another AGV's best move
+    leads to: then it moves to a random free neighbour (it gives way).
 
     ``patience``: after this many consecutive steps without getting closer, an AGV takes
     its best valid *move* even if it does not shorten its distance (it gives way), which
@@ -64,8 +66,20 @@ class GreedyPlanner:
             give_way = has & (self._stuck >= self.patience)
             # Any move (even away) beats STOP for an AGV that has waited long enough.
             scores_dir[..., :4] += np.where(give_way, 2.0, 0.0)[..., None]
+        # Idle AGVs stop, unless they stand on a cell that an AGV with a target wants next
+        # (its best cell by distance alone) or on its target: then they step aside.
+        best = np.argmax(np.where(ok, gain, -np.inf)[..., :4], axis=2)
+        want = np.take_along_axis(cand, best[..., None], axis=2)[..., 0]
+        wants = has & (np.take_along_axis(gain, best[..., None], axis=2)[..., 0] > 0)
+        B = env.num_envs
+        wanted = np.zeros((B, env.n_cells + 1), dtype=bool)
+        bi = np.broadcast_to(np.arange(B)[:, None], want.shape)
+        wanted[bi[wants], want[wants]] = True
+        wanted[bi[has], env.target[has]] = True
+        in_way = ~has & (env.status != PICKING) & wanted[np.arange(B)[:, None], env.pos]
         scores_dir[~has] = 0.0
         scores_dir[~has, 4] = 1.0
+        scores_dir[in_way, :4] = 2.0 + self._rng.random((int(in_way.sum()), 4))
         scores_dir[~ok] = -1e9
         # Map direction columns to actions: action a of an AGV with heading h goes to
         # MOVE_DIR[h, a]; STOP is direction 4.

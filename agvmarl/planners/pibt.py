@@ -100,13 +100,11 @@ class PIBTPlanner:
         dest = np.empty_like(env.pos)
         order = np.empty_like(env.pos)
         pos_all = env.pos.tolist()
+        cells = np.where(valid, cells, -1)  # invalid candidates sort last; skipped below
+        roots_all = np.argsort(-prio, axis=1, kind="stable").tolist()
+        cells_all, fixed_all = cells.tolist(), fixed.tolist()
         for b in range(env.num_envs):
-            cand_lists = [
-                [c for c, v in zip(row, vrow, strict=True) if v]
-                for row, vrow in zip(cells[b].tolist(), valid[b].tolist(), strict=True)
-            ]
-            roots = np.argsort(-prio[b], kind="stable").tolist()
-            q = self._plan(pos_all[b], cand_lists, fixed[b].tolist(), roots)
+            q = self._plan(pos_all[b], cells_all[b], fixed_all[b], roots_all[b])
             order[b] = commit_order(pos_all[b], q)
             dest[b] = q
         return actions_to_cells(env, dest), order
@@ -130,6 +128,8 @@ class PIBTPlanner:
             on_chain[i] = True
             parent_cell = pos[parent] if parent >= 0 else -1
             for c in cands[i]:
+                if c < 0:
+                    break  # invalid candidates come last
                 if c in nxt or c == parent_cell:
                     continue  # taken for the next step, or a swap with the parent
                 k = occ.get(c, -1)

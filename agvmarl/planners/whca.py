@@ -38,18 +38,25 @@ class WHCAPlanner:
     Args:
         window: the planning window ``w`` in steps (>= 1).
         repair_rounds: replans of a step that put boxed-in AGVs first (see ``_plan_env``).
+        max_expansions: nodes one A* search may expand; beyond, the deepest partial plan is
+            used (a guard for crowded layouts; rarely reached).
         seed: seed of the tie-breakers (mixed with the episodes' seeds at ``reset``).
     """
 
     name = "whca"
 
-    def __init__(self, window: int = 8, seed: int = 0, repair_rounds: int = 2) -> None:
+    def __init__(
+        self, window: int = 8, seed: int = 0, repair_rounds: int = 2, max_expansions: int = 512
+    ) -> None:
         if not isinstance(window, int) or window < 1:
             raise ValueError(f"window must be a positive integer, got {window!r}")
         if not isinstance(repair_rounds, int) or repair_rounds < 0:
             raise ValueError(f"repair_rounds must be a non-negative integer, got {repair_rounds!r}")
+        if not isinstance(max_expansions, int) or max_expansions < 1:
+            raise ValueError(f"max_expansions must be a positive integer, got {max_expansions!r}")
         self.window = window
         self.repair_rounds = repair_rounds
+        self.max_expansions = max_expansions
         self.seed = int(seed)
         self._env: WarehouseBatch | None = None
 
@@ -68,6 +75,7 @@ class WHCAPlanner:
         passable = env.passable[:HW]
         nbr = env.neighbours[:HW, :4]
         self._nbrs = [[int(c) for c in row if c < HW and passable[c]] for row in nbr.tolist()]
+        self._moves = [(*nb, c) for c, nb in enumerate(self._nbrs)]  # the 4 moves and STOP
         cols = env.layout.cols
         self._row = [c // cols for c in range(HW)]
         self._col = [c % cols for c in range(HW)]
@@ -214,50 +222,55 @@ class WHCAPlanner:
         dies out, the deepest partial path).
         """
         w = self.window
-        nbrs = self._nbrs
         fast = self._descent(start, goal, h, desc, loaded, shelf, rv, re, M)
         if fast is not None:
             return fast, h is not None and fast[-1] == goal
         heappush, heappop = heapq.heappush, heapq.heappop
-        idle = h is None
-        rows, cols = self._row, self._col
-        r0, c0 = rows[start], cols[start]
+        moves = self._moves
+        if h is None:
+            # Idle: f = w + what cannot be walked back (Manhattan) before the window ends.
+            rows, cols = self._row, self._col
+            r0, c0 = rows[start], cols[start]
+            h = [abs(r - r0) + abs(c - c0) for r, c in zip(rows, cols, strict=True)]
+            idle = True
+        else:
+            idle = False
         salt = self._py.getrandbits(20)
         # One integer heap key: f first, then deeper t first (dives along equal-cost paths),
         # then a pseudo-random tie-breaker; the node itself in the low bits.
         span = M * (w + 1)
         parent = {start: -1}  # key t*M + cell -> parent key (g = t is the same on any path)
-        f0 = w + max(0, abs(rows[start] - r0) + abs(cols[start] - c0) - w) if idle else h[start]
+        f0 = w if idle else h[start]
         heap = [((f0 * 16 + w) << 20 | salt) * span + start]
-        best_key, best_rank = start, (0, 0)
-        while heap:
+        best_key, best_rank = start, -1
+        budget = self.max_expansions
+        while heap and budget:
+            budget -= 1
             item = heappop(heap)
             key = item % span
             t, cell = divmod(key, M)
             if t >= 1 and (cell == goal or t == w):
                 return self._path(parent, key, M), cell == goal
-            fr = (item // span) >> 20
-            rank = (t, -fr)
+            rank = t * span - (item // span >> 20)  # deepest, then lowest f
             if rank > best_rank:
                 best_key, best_rank = key, rank
             t1 = t + 1
             base = t1 * M
-            for nc in (*nbrs[cell], cell):
+            left = w - t1
+            for nc in moves[cell]:
                 k1 = base + nc
                 if k1 in parent or k1 in rv:
                     continue
                 if nc != cell:
                     if loaded and nc in shelf:
                         continue
-                    if (base + nc) * M + cell in re:
+                    if k1 * M + cell in re:
                         continue  # somebody moves nc -> cell arriving at t1: a swap
                 parent[k1] = key
-                if idle:
-                    f = w + max(0, abs(rows[nc] - r0) + abs(cols[nc] - c0) - (w - t1))
-                else:
-                    f = t1 + h[nc]
-                tie = (nc * 2654435761 + salt) & 0xFFFFF
-                heappush(heap, ((f * 16 + (w - t1)) << 20 | tie) * span + k1)
+                f = (w + max(0, h[nc] - left)) if idle else t1 + h[nc]
+                heappush(
+                    heap, ((f * 16 + left) << 20 | ((nc * 2654435761 + salt) & 0xFFFFF)) * span + k1
+                )
         path = self._path(parent, best_key, M)
         if len(path) < 2:
             path.append(start)  # boxed in: it stays, and resolve_first_steps sorts it out
