@@ -243,40 +243,62 @@ class EpisodeBuffer:
             self.added += 1
 
     # ------------------------------------------------------------------ reading
-    def _decode_block(self, record: dict[str, Any], k: int) -> dict[str, np.ndarray]:
-        blk = record["blocks"][k]
-        lo = k * self.block
-        steps = min(self.block, record["length"] + 1 - lo)
-        out: dict[str, np.ndarray] = {}
-        for name in _FLOAT_FIELDS:
-            kind, data = blk[name]
-            out[name] = self.codecs[name].decode(kind, self._unpack(data), self._shape(name, steps))
-        N, A = self.n_agents, self.n_actions
-        bits = np.frombuffer(self._unpack(blk["mask"][1]), dtype=np.uint8).reshape(steps, -1)
-        out["mask"] = np.unpackbits(bits, axis=1, count=N * A).astype(bool).reshape(steps, N, A)
-        dtype = np.uint8 if self.n_actions <= 256 else np.int32
-        out["action"] = (
-            np.frombuffer(self._unpack(blk["action"][1]), dtype=dtype)
-            .reshape(steps, N)
-            .astype(np.int64)
-        )
-        term = np.frombuffer(self._unpack(blk["terminated"][1]), dtype=np.uint8)
-        out["terminated"] = np.unpackbits(term, count=steps).astype(bool)
-        return out
+    def _read(
+        self,
+        record: dict[str, Any],
+        name: str,
+        lo: int,
+        hi: int,
+        out: np.ndarray,
+        cache: dict[tuple[int, int, str], bytes],
+    ) -> None:
+        """Decode steps ``lo .. hi-1`` of field ``name`` of an episode into ``out``.
 
-    def _steps(self, record: dict[str, Any], lo: int, hi: int) -> dict[str, np.ndarray]:
-        """Fields of steps ``lo .. hi-1`` (within ``0 .. T``) of one stored episode."""
-        k0, k1 = lo // self.block, (hi - 1) // self.block
-        parts = [self._decode_block(record, k) for k in range(k0, k1 + 1)]
-        off = lo - k0 * self.block
-        return {
-            name: np.concatenate([p[name] for p in parts])[off : off + hi - lo] for name in _FIELDS
-        }
+        Only the blocks that overlap the range are decompressed (once per ``cache``), and
+        only the requested steps are decoded, straight into the output array.
+        """
+        B = self.block
+        T1 = record["length"] + 1
+        per = int(np.prod(self._shape(name, 1)))
+        flat = out.reshape(hi - lo, per)
+        for k in range(lo // B, (hi - 1) // B + 1):
+            key = (id(record), k, name)
+            raw = cache.get(key)
+            kind, data = record["blocks"][k][name]
+            if raw is None:
+                raw = cache[key] = self._unpack(data)
+            b0 = k * B
+            a, b = max(lo, b0) - b0, min(hi, b0 + B) - b0  # rows of this block
+            dst = flat[b0 + a - lo : b0 + b - lo]
+            steps = min(B, T1 - b0)
+            if name in _FLOAT_FIELDS:
+                if kind == 1:
+                    codes = np.frombuffer(raw, dtype=np.uint8)[a * per : b * per]
+                    np.take(self.codecs[name]._by_code, codes, out=dst.reshape(-1))
+                else:
+                    dst[:] = np.frombuffer(raw, dtype=np.float16)[a * per : b * per].reshape(
+                        b - a, per
+                    )
+            elif name == "mask":
+                bits = np.frombuffer(raw, dtype=np.uint8).reshape(steps, -1)[a:b]
+                dst[:] = np.unpackbits(bits, axis=1, count=per).astype(bool)
+            elif name == "action":
+                dtype = np.uint8 if self.n_actions <= 256 else np.int32
+                dst[:] = np.frombuffer(raw, dtype=dtype).reshape(steps, per)[a:b]
+            else:  # terminated
+                bits = np.unpackbits(np.frombuffer(raw, dtype=np.uint8), count=steps)
+                dst[:] = bits[a:b].astype(bool).reshape(b - a, 1)
 
     def episode(self, i: int) -> dict[str, np.ndarray]:
         """Episode ``i`` (0 = oldest stored) decoded: every field over its T+1 steps."""
         record = self.episodes[(self.start + i) % len(self.episodes)]
-        out = self._steps(record, 0, record["length"] + 1)
+        T1 = record["length"] + 1
+        dtypes = {"mask": bool, "action": np.int64, "terminated": bool}
+        out: dict[str, np.ndarray] = {}
+        cache: dict[tuple[int, int, str], bytes] = {}
+        for name in _FIELDS:
+            out[name] = np.empty(self._shape(name, T1), dtype=dtypes.get(name, np.float32))
+            self._read(record, name, 0, T1, out[name], cache)
         out["length"] = np.int64(record["length"])
         return out
 
@@ -307,25 +329,22 @@ class EpisodeBuffer:
             valid=np.zeros((S, L), dtype=bool),
             burn_in=burn_in,
         )
+        cache: dict[tuple[int, int, str], bytes] = {}
         for i in range(S):
             record = self.episodes[int(ep[i])]
             T = record["length"]
             s = int(chunk[i]) * L
             lo, hi = max(0, s - burn_in), min(s + L + 1, T + 1)
-            d = self._steps(record, lo, hi)
             w0 = lo - (s - burn_in)  # window index of step lo
-            out.obs[i, w0 : w0 + hi - lo] = d["obs"]
+            self._read(record, "obs", lo, hi, out.obs[i, w0 : w0 + hi - lo], cache)
             if lo == 0:
                 out.reset[i, w0] = True
-            n = hi - s  # steps from s on (train part incl. the next state)
-            j = s - lo
-            out.state[i, :n] = d["state"][j:]
-            out.mask[i, :n] = d["mask"][j:]
+            n = hi - s  # steps from s on: the train part and the next state
+            self._read(record, "state", s, hi, out.state[i, :n], cache)
+            self._read(record, "mask", s, hi, out.mask[i, :n], cache)
             m = min(L, T - s)  # real transitions in this chunk
-            out.action[i, :m] = d["action"][j : j + m]
-            out.reward[i, :m] = d["reward"][j : j + m]
-            out.global_reward[i, :m] = d["global_reward"][j : j + m]
-            out.terminated[i, :m] = d["terminated"][j : j + m]
+            for name in ("action", "reward", "global_reward", "terminated"):
+                self._read(record, name, s, s + m, getattr(out, name)[i, :m], cache)
             out.valid[i, :m] = True
         return out
 

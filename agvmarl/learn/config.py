@@ -79,7 +79,7 @@ class TrainConfig:
     rollout_steps: int = 4  # batched env steps collected before each training step
     epsilon_start: float = 1.0
     epsilon_end: float = 0.05
-    epsilon_anneal_steps: int = 200_000  # env steps of the linear decay
+    epsilon_anneal_steps: int = 50_000  # env steps of the linear decay
     buffer_size: int = 5000  # episodes kept in the replay buffer
     learning_starts: int = 16  # complete episodes in the buffer before training starts
     replay_compression: int = 3  # zlib level of stored blocks; 0: store uncompressed

@@ -1,2 +1,6 @@
-# Placeholder, tuned below.
-total_steps: 3000
+# The paper's experiment at CPU scale: 4000 training steps (one gradient update each, on 32
+# chunks of 50 transitions with 20 steps of burn-in), evaluated every 10 steps on 5 greedy
+# episodes (SPEC §8). About 15-20 min on `small` and 30 min on `large` with 2 CPU cores.
+total_steps: 4000
+epsilon_anneal_steps: 50000
+checkpoint_every: 500
