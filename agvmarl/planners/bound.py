@@ -230,12 +230,20 @@ def throughput_bound(
     def mu_cycle(a: float) -> float:
         """Lower bound on E[min(L_j, a)] for a cycle j >= 2 (any PSE e it starts at)."""
         E = pses.size
-        e_idx, r_idx, s_idx = np.meshgrid(
-            np.arange(E), np.arange(K), np.arange(n_st), indexing="ij"
-        )
-        rows = (r_idx % n_r) * n_st + s_idx
-        shift = p + A[e_idx, r_idx]
-        psi = cyc(rows.ravel(), shift.ravel().astype(float), a).reshape(E, K, n_st).min(axis=2)
+        shift = p + A  # (E, K)
+        if n_r == 1:
+            # No dependence on r but through the shift: tabulate once per shift value.
+            values = np.arange(int(shift.max()) + 1, dtype=float)
+            rows = np.repeat(np.arange(n_st), values.size)
+            table = cyc(rows, np.tile(values, n_st), a).reshape(n_st, values.size)
+            psi = table.min(axis=0)[shift]
+        else:
+            e_idx, r_idx, s_idx = np.meshgrid(
+                np.arange(E), np.arange(K), np.arange(n_st), indexing="ij"
+            )
+            rows = r_idx * n_st + s_idx
+            psi = cyc(rows.ravel(), shift[e_idx, r_idx].ravel().astype(float), a)
+            psi = psi.reshape(E, K, n_st).min(axis=2)
         return float(_mean_smallest(psi, m_r, axis=1).min())
 
     def mu_rows(tm: _TruncatedMean, n_rows: int, shift: float, a: float) -> np.ndarray:
