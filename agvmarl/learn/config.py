@@ -42,7 +42,9 @@ class TrainConfig:
     layout: str = "small"
     seed: int = 0
     device: str = "cpu"
-    threads: int = 0  # torch intra-op threads; 0: min(2, CPUs)
+    # torch intra-op threads; 0: min(2, CPUs). One is the default: these networks are small,
+    # and on a busy machine two spin-waiting threads were up to 10x slower than one.
+    threads: int = 1
     env: dict[str, Any] = field(default_factory=dict)  # warehouse options (WarehouseConfig)
 
     # --- algorithm (SPEC §8 table)
@@ -84,6 +86,7 @@ class TrainConfig:
     learning_starts: int = 16  # complete episodes in the buffer before training starts
     replay_compression: int = 3  # zlib level of stored blocks; 0: store uncompressed
     replay_block: int = 50  # steps per stored block
+    prefetch: bool = True  # sample the next batch in a thread while this one trains
     replay_float_bits: int = 7  # float16 mantissa bits kept for non-palette floats (<= 10)
 
     # --- schedule

@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import copy
 import csv
+import dataclasses
 import json
 import math
 import signal
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,7 +40,7 @@ import torch
 from agvmarl.config import from_mapping, to_mapping
 from agvmarl.errors import CheckpointError, ConfigError
 from agvmarl.learn import checkpoint as ckpt
-from agvmarl.learn.buffer import EpisodeBuffer
+from agvmarl.learn.buffer import Chunks, EpisodeBuffer
 from agvmarl.learn.config import TrainConfig, config_to_yaml
 from agvmarl.learn.envs import EnvSpec
 from agvmarl.learn.learner import Learner
@@ -187,6 +189,9 @@ class Trainer:
         self.last_eval: dict[str, float] = {}
         self.last_stats: dict[str, float] = {}
         self.exact_resume = True
+        self._pool: ThreadPoolExecutor | None = None
+        self._future: Future[Chunks] | None = None
+        self._ready: Chunks | None = None  # a prefetched batch not yet trained on
         if resume:
             self._load()
 
@@ -249,6 +254,7 @@ class Trainer:
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self) -> None:
         self.flush_evals()  # checkpoints never hold pending evaluations
+        self._join_prefetch()  # ... but may hold the batch of the next training step
         t0 = time.perf_counter()
         cfg_map = to_mapping(self.cfg)
         ckpt.save(
@@ -280,6 +286,7 @@ class Trainer:
                 "torch_rng": torch.get_rng_state(),
                 "columns": getattr(self, "_columns", None),
                 "last_eval": self.last_eval,
+                "prefetched": dataclasses.asdict(self._ready) if self._ready else None,
             },
             self.ckpt_dir / "last.pt",
         )
@@ -310,6 +317,8 @@ class Trainer:
         self.wall_offset = float(d["wall_time"])
         self.timers = from_mapping(Timers, d["timers"])
         self.last_eval = dict(d.get("last_eval") or {})
+        if d.get("prefetched") is not None:
+            self._ready = Chunks(**d["prefetched"])
         if d.get("columns"):
             self._columns = list(d["columns"])
         self._truncate_metrics()
@@ -371,6 +380,30 @@ class Trainer:
                         self.writer.add_scalar(f"eval/{key}", v, p["training_step"])
         self.pending = []
 
+    # ------------------------------------------------------------------ sampling
+    def _sample(self) -> Chunks:
+        cfg = self.cfg
+        return self.buffer.sample(cfg.batch_size, self.chunk_len, cfg.burn_in, self.sample_rng)
+
+    def _join_prefetch(self) -> None:
+        if self._future is not None:
+            self._ready = self._future.result()
+            self._future = None
+
+    def _next_batch(self) -> Chunks:
+        """The batch of this training step. With ``prefetch``, the next one is sampled in a
+        worker thread while this one trains (zlib and NumPy release the GIL); it is drawn
+        from the buffer as it is now, so results stay deterministic."""
+        self._join_prefetch()
+        batch, self._ready = self._ready, None
+        if batch is None:
+            batch = self._sample()
+        if self.cfg.prefetch:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sample")
+            self._future = self._pool.submit(self._sample)
+        return batch
+
     # ------------------------------------------------------------------ the loop
     def run(self, stop_at: int | None = None) -> dict[str, Any]:
         """Train to ``total_steps`` (or until Ctrl-C, or ``stop_at`` training steps, which
@@ -396,6 +429,7 @@ class Trainer:
                     done = self.collector.collect(cfg.rollout_steps, eps)
                     if done:
                         t0 = time.perf_counter()
+                        self._join_prefetch()  # the sampler must not read while we add
                         for episodes in done:
                             self.buffer.add(episodes)
                         self.timers.store += time.perf_counter() - t0
@@ -407,9 +441,7 @@ class Trainer:
                         )
                         continue
                     t0 = time.perf_counter()
-                    batch = self.buffer.sample(
-                        cfg.batch_size, self.chunk_len, cfg.burn_in, self.sample_rng
-                    )
+                    batch = self._next_batch()
                     t1 = time.perf_counter()
                     self.last_stats = self.learner.update(batch)
                     t2 = time.perf_counter()
@@ -435,6 +467,9 @@ class Trainer:
             self._write_status(state)
             if self.writer is not None:
                 self.writer.close()
+            if self._pool is not None:
+                self._pool.shutdown()
+                self._pool = None
         return json.loads((self.out / "status.json").read_text())
 
     def _log(self, eps: float, last: tuple[float, int, int]) -> tuple[float, int, int]:
