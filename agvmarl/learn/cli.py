@@ -125,11 +125,10 @@ def run_eval(args: argparse.Namespace) -> int:
                     "run": str(args.run),
                     "algo": run.config.algo,
                     "layout": run.config.layout,
-                    "episodes": result.episodes,
-                    "mean": result.mean,
+                    "episodes": [_nan_to_none(e) for e in result.episodes],
+                    "mean": _nan_to_none(result.mean),
                 },
                 indent=2,
-                allow_nan=True,
             )
         )
         return 0
@@ -146,3 +145,8 @@ def _cell(v: float | None) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return f"{'-':>16s}"
     return f"{v:16.3f}"
+
+
+def _nan_to_none(d: dict[str, float]) -> dict[str, float | None]:
+    """JSON has no NaN: a metric without a value (no leg completed) becomes null."""
+    return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in d.items()}

@@ -106,3 +106,36 @@ def test_help_does_not_import_torch() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_cli_train_then_eval_per_episode(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from .conftest import TINY
+
+    sets = [f"--set={k}={json.dumps(v)}" for k, v in TINY.items() if k != "env"]
+    out = tmp_path / "run"
+    code = main(
+        [
+            "train",
+            "--algo",
+            "vdn",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--set",
+            "env.max_steps=20",
+            *sets,
+        ]
+    )
+    text = capsys.readouterr().out
+    assert code == 0 and "finished: vdn on small" in text and str(out) in text
+    assert "deliveries" in text
+    assert main(["eval", str(out), "--episodes", "3", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert len(doc["episodes"]) == 3 and doc["algo"] == "vdn"
+    assert set(doc["mean"]) >= {"episode_reward", "deliveries", "avg_path_length"}
+    assert main(["eval", str(out), "--episodes", "2"]) == 0
+    assert "mean" in capsys.readouterr().out
