@@ -189,15 +189,14 @@ class WarehouseBatch:
     def _build_distance_tables(self) -> None:
         T, HW = self.n_target_slots, self.n_cells
         # Integer BFS distances, per load state (0 unloaded, 1 loaded); -1 = not computed yet.
-        self._bfs = np.full((2, T, HW + 1), -1, dtype=np.int32)
+        # Rows are valid only once _bfs_ready says so (np.empty: untouched rows cost nothing).
+        self._bfs = np.empty((2, T, HW + 1), dtype=np.int32)
         self._bfs_ready = np.zeros((2, T), dtype=bool)
         # Normalised observation distances in padded coordinates. Row 0 is the "no target"
         # row of zeros; row 1 + slot (+ T when loaded, for "shortest") is a target's row.
         variants = 2 if self.config.distance == "shortest" else 1
         self._n_obs_rows = 1 + variants * T
         self._obs_dist = np.zeros((self._n_obs_rows, self.padded_cells), dtype=np.float32)
-        S = self.padded_side
-        self._obs_dist_rot = np.zeros((self._n_obs_rows, 4, S, S), dtype=np.float32)
         self._obs_ready = np.zeros(1 + variants * T, dtype=bool)
         self._obs_ready[0] = True
         self._unreachable = np.int32(4 * HW + 4)
@@ -227,13 +226,16 @@ class WarehouseBatch:
         dist = np.full(HW + 1, self._unreachable, dtype=np.int32)
         dist[target] = 0
         frontier = np.array([target])
+        slot_of = np.empty(HW + 1, dtype=np.int64)
         d = 0
         while frontier.size:
             d += 1
-            nb = np.unique(self.neighbours[frontier, :4].ravel())
+            nb = self.neighbours[frontier, :4].ravel()
             nb = nb[through[nb] & (dist[nb] == self._unreachable)]
             dist[nb] = d
-            frontier = nb
+            # Keep one entry per cell (cheaper than np.unique): the entry that wrote last.
+            slot_of[nb] = np.arange(nb.size)
+            frontier = nb[slot_of[nb] == np.arange(nb.size)]
         if loaded:
             # Storage cells: one step from their best non-storage neighbour.
             st = np.flatnonzero(self.is_storage[:HW] & (dist[:HW] == self._unreachable))
@@ -324,8 +326,7 @@ class WarehouseBatch:
         S, rows = self.padded_side, self._n_obs_rows
         self._obs_src = np.zeros((B * 8 + rows * 4, S, S), dtype=np.float32)
         self._stand = self._obs_src[: B * 8].reshape(B, 2, 4, S, S)
-        self._obs_src[B * 8 :] = self._obs_dist_rot.reshape(rows * 4, S, S)
-        self._obs_dist_rot = self._obs_src[B * 8 :].reshape(rows, 4, S, S)  # a view from now on
+        self._obs_dist_rot = self._obs_src[B * 8 :].reshape(rows, 4, S, S)
         # The same memory seen as overlapping rows of v floats (one "item" per start cell), so
         # that a window is v row gathers instead of v*v element gathers.
         v = self.config.view_size
