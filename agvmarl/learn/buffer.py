@@ -82,6 +82,11 @@ class Chunks:
     burn_in: int
 
 
+def _time_axis(ndim: int) -> int:
+    """Where palette codes keep the time axis: behind all but the last two (spatial) axes."""
+    return max(0, ndim - 3)
+
+
 class _FloatCodec:
     """Palette of up to 256 exact values; float16 (``bits`` mantissa bits) once outgrown."""
 
@@ -93,18 +98,46 @@ class _FloatCodec:
         self.overflow = False
 
     def encode(self, x: np.ndarray) -> tuple[int, bytes]:
-        """``(kind, payload)``: kind 1 = palette codes, 2 = float16."""
-        flat = np.ascontiguousarray(x, dtype=np.float32).ravel()
+        """A block ``(steps, *rest)`` -> ``(kind, payload)``.
+
+        Kind 1, palette codes, stored with the time axis moved behind the leading
+        non-spatial axes (obs: ``(N, C, steps, H, W)``) so that each agent's channel over
+        time is contiguous, which zlib compresses ~15% better. Kind 2, float16 with
+        ``bits`` mantissa bits, XOR-ed with the previous step and byte-shuffled (high bytes
+        first): slowly changing values become runs of zero bytes.
+        """
+        x = np.asarray(x, dtype=np.float32)
+        flat = np.ascontiguousarray(x).ravel()
         if not self.overflow:
             codes = self._codes(flat)
             if codes is not None:
-                return 1, codes.tobytes()
+                moved = np.moveaxis(codes.reshape(x.shape), 0, _time_axis(x.ndim))
+                return 1, np.ascontiguousarray(moved).tobytes()
             self.overflow = True
-        h = flat.astype(np.float16).view(np.uint16)
+        h = flat.astype(np.float16).view(np.uint16).reshape(x.shape[0], -1)
         drop = 10 - self.bits
         if drop:
             h = ((h >> drop) << drop).astype(np.uint16)
-        return 2, h.tobytes()
+        d = h.copy()
+        d[1:] ^= h[:-1]
+        return 2, ((d >> 8).astype(np.uint8).tobytes() + (d & 0xFF).astype(np.uint8).tobytes())
+
+    def decode_rows(
+        self, kind: int, raw: bytes, shape: tuple[int, ...], a: int, b: int
+    ) -> np.ndarray:
+        """Steps ``a .. b-1`` of a block of ``shape = (steps, *rest)`` as float32."""
+        if kind == 1:
+            t = _time_axis(len(shape))
+            moved = list(shape)
+            moved.insert(t, moved.pop(0))
+            codes = np.frombuffer(raw, dtype=np.uint8).reshape(moved)
+            rows = np.take(self._by_code, codes[(slice(None),) * t + (slice(a, b),)])
+            return np.moveaxis(rows, t, 0)
+        n = int(np.prod(shape))
+        u8 = np.frombuffer(raw, dtype=np.uint8)
+        d = ((u8[:n].astype(np.uint16) << 8) | u8[n:]).reshape(shape[0], -1)
+        h = np.bitwise_xor.accumulate(d[:b], axis=0)[a:b]
+        return h.view(np.float16).astype(np.float32).reshape(b - a, *shape[1:])
 
     def _codes(self, flat: np.ndarray) -> np.ndarray | None:
         pal = self.values
@@ -129,11 +162,6 @@ class _FloatCodec:
         order = np.argsort(self._by_code, kind="stable")
         self.values = self._by_code[order]
         self._order = order
-
-    def decode(self, kind: int, payload: bytes, shape: tuple[int, ...]) -> np.ndarray:
-        if kind == 1:
-            return self._by_code[np.frombuffer(payload, dtype=np.uint8)].reshape(shape)
-        return np.frombuffer(payload, dtype=np.float16).astype(np.float32).reshape(shape)
 
     def state_dict(self) -> dict[str, Any]:
         return {"by_code": self._by_code.copy(), "bits": self.bits, "overflow": self.overflow}
@@ -272,13 +300,8 @@ class EpisodeBuffer:
             dst = flat[b0 + a - lo : b0 + b - lo]
             steps = min(B, T1 - b0)
             if name in _FLOAT_FIELDS:
-                if kind == 1:
-                    codes = np.frombuffer(raw, dtype=np.uint8)[a * per : b * per]
-                    np.take(self.codecs[name]._by_code, codes, out=dst.reshape(-1))
-                else:
-                    dst[:] = np.frombuffer(raw, dtype=np.float16)[a * per : b * per].reshape(
-                        b - a, per
-                    )
+                rows = self.codecs[name].decode_rows(kind, raw, self._shape(name, steps), a, b)
+                dst[:] = rows.reshape(b - a, per)
             elif name == "mask":
                 bits = np.frombuffer(raw, dtype=np.uint8).reshape(steps, -1)[a:b]
                 dst[:] = np.unpackbits(bits, axis=1, count=per).astype(bool)
