@@ -185,6 +185,7 @@ class Trainer:
         self.step = 0
         self.evals = 0
         self.wall_offset = 0.0
+        self.cpu_offset = 0.0
         self.timers = Timers()
         self.last_eval: dict[str, float] = {}
         self.last_stats: dict[str, float] = {}
@@ -219,6 +220,9 @@ class Trainer:
             "env_steps": self.collector.env_steps,
             "episodes_stored": len(self.buffer),
             "wall_time_s": round(wall, 3),
+            # CPU seconds of this process (all threads): on a shared machine the honest
+            # measure of the work, as wall time also counts other people's processes.
+            "cpu_time_s": round(self.cpu_offset + time.process_time() - self._cpu_start, 3),
             "seconds_per_training_step": round(t.update / max(self.step, 1), 5),
             "env_steps_per_s": round(self.collector.env_steps / max(wall, 1e-9), 1),
             "sim_fraction": round(sim / max(wall, 1e-9), 4),
@@ -278,6 +282,7 @@ class Trainer:
                 "step": self.step,
                 "evals": self.evals,
                 "wall_time": self.wall_time(),
+                "cpu_time": self.cpu_offset + time.process_time() - self._cpu_start,
                 "timers": to_mapping(self.timers),
                 "learner": self.learner.state_dict(),
                 "buffer": self.buffer.state_dict(),
@@ -315,6 +320,7 @@ class Trainer:
         torch.set_rng_state(d["torch_rng"])
         self.step, self.evals = int(d["step"]), int(d["evals"])
         self.wall_offset = float(d["wall_time"])
+        self.cpu_offset = float(d.get("cpu_time", 0.0))
         self.timers = from_mapping(Timers, d["timers"])
         self.last_eval = dict(d.get("last_eval") or {})
         if d.get("prefetched") is not None:
@@ -412,6 +418,7 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.yaml").write_text(config_to_yaml(cfg))
         self._t_start = time.perf_counter()
+        self._cpu_start = time.process_time()
         self.writer = _tensorboard(self.out / "tb", purge_step=self.step or None)
         state = "running"
         self._write_status(state)
