@@ -126,3 +126,14 @@ def test_storage_is_compact() -> None:
     raw = ep.obs[0].nbytes + ep.state[0].nbytes
     # float32 obs+state would be ~1.3 MB per 100 steps; stored it is over 10x smaller.
     assert buf.nbytes / 2 < raw / 10
+
+
+def test_collector_resets_the_gru_state_at_each_episode_start() -> None:
+    env = env_factory("small", {"max_steps": 3}).make(2)
+    agent = AgentNetwork(env.obs_shape, env.n_agents, env.n_actions)
+    col = Collector(env, agent, torch.device("cpu"), 0, np.random.default_rng(0))
+    col.collect(2, epsilon=0.0)
+    assert col.hidden.abs().sum() > 0  # mid-episode: a real state
+    (ep,) = col.collect(1, epsilon=0.0)  # the episode ends, the next one starts
+    assert torch.count_nonzero(col.hidden) == 0
+    assert col.episodes_started == 4 and (ep.length == 3).all()
