@@ -17,7 +17,11 @@ Adaptations:
       has left, so rotations (cycles of followers) cannot happen: a candidate cell held by an
       AGV on the current inheritance chain is skipped. The commit order puts leaders first.
     * among candidates at the same distance, free cells come before occupied ones (fewer
-      pushes), then a random tie-breaker.
+      pushes), then a random tie-breaker;
+    * an AGV with a target that stays on the cell another AGV wanted most (its push failed)
+      gets a priority above that AGV's for the next step, so it can push that AGV aside
+      (plain PIBT's fixed order deadlocks when the top AGV's goal is a dead end held by an
+      AGV whose only exit is the top AGV's cell).
 """
 
 from __future__ import annotations
@@ -107,7 +111,42 @@ class PIBTPlanner:
             q = self._plan(pos_all[b], cells_all[b], fixed_all[b], roots_all[b])
             order[b] = commit_order(pos_all[b], q)
             dest[b] = q
+        self._promote_blockers(env, cells[..., 0], dest, has, fixed)
         return actions_to_cells(env, dest), order
+
+    def _promote_blockers(
+        self,
+        env: WarehouseBatch,
+        first: np.ndarray,
+        dest: np.ndarray,
+        has: np.ndarray,
+        fixed: np.ndarray,
+    ) -> None:
+        """An AGV with a target that stays on the cell another AGV wanted most (so its push
+        failed) plans before that AGV next step: its priority is raised above the other's.
+
+        Plain PIBT fixes the relative order of AGVs until one finishes its leg, so when the
+        top AGV's goal is held by an AGV whose only way out is the top AGV's own cell (a
+        storage cell off a one-lane aisle, say) the top AGV stays for ever and so does
+        everybody. Promoting the blocker lets it push the top AGV aside instead.
+
+        Args:
+            first: ``(B, N)`` every AGV's preferred cell this step (-1 for none).
+            dest: ``(B, N)`` the cells chosen.
+        """
+        B = env.num_envs
+        occ = np.full((B, env.n_cells + 1), -1, dtype=np.int64)
+        occ[np.arange(B)[:, None], env.pos] = np.arange(env.n_agents)
+        wanted = has & ~fixed & (first >= 0) & (first != env.pos) & (dest != first)
+        if not wanted.any():
+            return
+        b, i = np.nonzero(wanted)
+        k = occ[b, first[b, i]]
+        ok = k >= 0
+        b, i, k = b[ok], i[ok], k[ok]
+        stuck = (dest[b, k] == env.pos[b, k]) & has[b, k] & ~fixed[b, k]
+        b, i, k = b[stuck], i[stuck], k[stuck]
+        np.maximum.at(self._prio, (b, k), self._prio[b, i] + 1.0)
 
     def _plan(
         self, pos: list[int], cands: list[list[int]], fixed: list[bool], roots: list[int]

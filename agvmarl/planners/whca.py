@@ -8,8 +8,9 @@ window. Only the first step of every plan is executed; everybody replans the nex
 
 Priority order: PICKING AGVs (they cannot move) first, then AGVs with a target, the one
 whose current leg started earliest first, then idle AGVs. Finishing a leg sends an AGV to
-the back of the queue, so the order rotates and no AGV starves; ties are broken by an
-offset that rotates every step.
+the back of the queue, so the order rotates and no AGV starves. Ties (legs that started in
+the same step) are broken by a random rank drawn per episode, *not* per step: an order that
+changes every step lets two AGVs take turns pushing each other back for ever.
 
 Consistency with SPEC §4 (an AGV may enter only a cell vacated by an *earlier* AGV in the
 commit order): AGVs that have not planned yet are invisible to the reservation table (as in
@@ -71,6 +72,7 @@ class WHCAPlanner:
         self._leg_start = np.zeros((B, N), dtype=np.int64)
         self._last_target = env.target.copy()
         self._clock = 0
+        self._tie = rng.permuted(np.tile(np.arange(N), (B, 1)), axis=1)  # (B, N) ranks
         HW = env.n_cells
         passable = env.passable[:HW]
         nbr = env.neighbours[:HW, :4]
@@ -110,21 +112,23 @@ class WHCAPlanner:
         new_leg = env.target != self._last_target
         self._leg_start = np.where(new_leg, self._clock, self._leg_start)
         self._last_target = env.target.copy()
-        N = env.n_agents
-        rot = (np.arange(N) + self._clock) % N
+        rot = self._tie
         dest = env.pos.copy()
         order = np.empty_like(env.pos)
         HW = env.n_cells
+        # Planning order: PICKING first, then by leg start (oldest first), idle AGVs last.
+        keys = np.where(
+            env.status == PICKING,
+            -1,
+            np.where(env.target >= 0, self._leg_start, self._clock + 1),
+        )
         for b in range(env.num_envs):
             pos = env.pos[b].tolist()
             target = env.target[b].tolist()
             loaded = env.loaded[b].tolist()
             fixed = (env.status[b] == PICKING).tolist()
             has = [t >= 0 for t in target]
-            key = np.where(
-                env.status[b] == PICKING, -1, np.where(env.target[b] >= 0, self._leg_start[b], HW)
-            )
-            plan_order = np.lexsort((rot, key)).tolist()
+            plan_order = np.lexsort((rot[b], keys[b])).tolist()
             shelf = set(np.flatnonzero(env.shelf[b, :HW]).tolist())
             q = self._plan_env(b, pos, target, loaded, fixed, has, plan_order, shelf)
             dest[b] = q
@@ -176,17 +180,31 @@ class WHCAPlanner:
         re: set[int] = set()  # (t*M + from)*M + to: a move arriving at t
         q = list(pos)
         boxed: list[int] = []
+        enters: dict[int, int] = {}  # cell -> the planned AGV that enters it at t = 1
         for i in plan_order:
             if fixed[i]:
                 for t in range(1, w + 1):
                     rv.add(t * M + pos[i])
                 continue
             must_leave = M + pos[i] in rv
+            # SPEC §4 cannot execute rotations: if j enters i's cell at t = 1, and j' enters
+            # j's cell, ..., i must not enter the cell of any of them. Block those cells at
+            # t = 1 for i's search only.
+            blocked: list[int] = []
+            cell = pos[i]
+            while cell in enters:
+                cell = pos[enters[cell]]
+                if M + cell not in rv:
+                    rv.add(M + cell)
+                    blocked.append(M + cell)
             if has[i]:
                 h, desc = self._heuristic(b, target[i], loaded[i], pos[i])
                 path, reached = self._astar(pos[i], target[i], h, desc, loaded[i], shelf, rv, re, M)
             else:
                 path, reached = self._astar(pos[i], -1, None, None, False, shelf, rv, re, M)
+            rv.difference_update(blocked)
+            if path[1] != pos[i]:
+                enters[path[1]] = i
             if must_leave and path[1] == pos[i]:
                 boxed.append(i)
             for t in range(1, len(path)):
