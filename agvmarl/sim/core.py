@@ -199,6 +199,9 @@ class WarehouseBatch:
         self._obs_dist = np.zeros((self._n_obs_rows, self.padded_cells), dtype=np.float32)
         self._obs_ready = np.zeros(1 + variants * T, dtype=bool)
         self._obs_ready[0] = True
+        # Rotated copies (for observations only) are made on first use: planners never ask.
+        self._rot_ready = np.zeros(self._n_obs_rows, dtype=bool)
+        self._rot_ready[0] = True
         self._unreachable = np.int32(4 * HW + 4)
         self._nearest_pse_table: np.ndarray | None = None
 
@@ -271,9 +274,6 @@ class WarehouseBatch:
             d = self.shortest_distances(target, bool(loaded)).astype(np.float32)
             values[self.padded_index[:-1]] = np.where(d >= self._unreachable, 1.0, d / self.norm)
         self._obs_dist[row] = values
-        S = self.padded_side
-        for h in range(4):
-            self._obs_dist_rot[row, h] = np.rot90(values.reshape(S, S), k=h)
         self._obs_ready[row] = True
 
     # ------------------------------------------------------------------ dynamic state
@@ -897,6 +897,12 @@ class WarehouseBatch:
         B, N = self.num_envs, self.n_agents
         v, p, S = self.config.view_size, self.pad, self.padded_side
         heading, pos = self.heading, self.pos
+        missing = ~self._rot_ready[self._dist_row]
+        if missing.any():
+            for row in np.unique(self._dist_row[missing]):
+                for h in range(4):
+                    self._obs_dist_rot[row, h] = np.rot90(self._obs_dist[row].reshape(S, S), k=h)
+                self._rot_ready[row] = True
         planes = np.empty((B, N, 2), dtype=np.int64)
         planes[..., 0] = self._env_index * 8 + self.loaded * 4 + heading
         planes[..., 1] = (B * 8) + self._dist_row * 4 + heading

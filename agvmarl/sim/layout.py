@@ -286,13 +286,14 @@ def generate_layout(
 ) -> Layout:
     """A Kiva-style warehouse: a grid of shelf blocks separated by one-cell aisles.
 
-    Charging cells line the top row, picking stations the bottom (``E`` above a ``P`` set in a
+    Charging cells line the top row (several rows when there are more chargers than
+    columns), picking stations the bottom (``E`` above a ``P`` set in a
     wall row). ``empty_fraction`` of the storage cells (at least one) start without a shelf,
     chosen with ``seed``. Blocks of at least 3 x 3 cells are rejected: their inner cells
     would be enclosed by storage, out of reach of a loaded AGV.
 
-    Returns a validated :class:`Layout` of ``(block_rows*(block_height+1)+3) x
-    (block_cols*(block_width+1)+1)`` cells.
+    Returns a validated :class:`Layout` of ``(charger_rows + block_rows*(block_height+1) + 2)
+    x (block_cols*(block_width+1)+1)`` cells, ``charger_rows = ceil(chargers / cols)``.
     """
     for label, value, low in (
         ("block_rows", block_rows, 1),
@@ -313,18 +314,20 @@ def generate_layout(
             "AGV could not reach them); make block_height or block_width at most 2",
         )
     cols = block_cols * (block_width + 1) + 1
-    rows = block_rows * (block_height + 1) + 3  # charger row, blocks+aisles, PSE row, wall row
-    if chargers > cols:
-        raise LayoutError("<generated>", f"{chargers} chargers do not fit in {cols} columns")
+    # Charger rows (as many as the chargers need), an aisle, blocks + aisles, PSE row, wall row.
+    charger_rows = -(-chargers // cols)
+    rows = charger_rows + block_rows * (block_height + 1) + 2
     if 2 * stations > cols:
         raise LayoutError("<generated>", f"{stations} stations do not fit in {cols} columns")
     grid = np.full((rows, cols), ".", dtype="<U1")
-    start = (cols - chargers) // 2
-    grid[0, start : start + chargers] = "C"
+    for r in range(charger_rows):
+        in_row = min(cols, chargers - r * cols)
+        start = (cols - in_row) // 2
+        grid[r, start : start + in_row] = "C"
     storage = []
     for br in range(block_rows):
         for bc in range(block_cols):
-            r0 = 2 + br * (block_height + 1)
+            r0 = charger_rows + 1 + br * (block_height + 1)
             c0 = 1 + bc * (block_width + 1)
             for r in range(r0, r0 + block_height):
                 for c in range(c0, c0 + block_width):

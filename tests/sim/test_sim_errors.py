@@ -96,7 +96,7 @@ def test_parse_layout_names_the_source() -> None:
         {"block_rows": 0},
         {"stations": 0},
         {"empty_fraction": 1.0},
-        {"chargers": 99},
+        {"chargers": 0},
         {"stations": 9},
         {"block_height": 3, "block_width": 3},
     ],
@@ -104,6 +104,13 @@ def test_parse_layout_names_the_source() -> None:
 def test_generate_layout_rejects_bad_parameters(kwargs: dict) -> None:
     with pytest.raises(LayoutError):
         generate_layout(**kwargs)
+
+
+def test_generate_layout_puts_many_chargers_on_several_rows() -> None:
+    layout = generate_layout(block_rows=2, block_cols=3, chargers=25)  # 10 columns
+    assert layout.n_chargers == 25
+    charger_rows = {int(c) // layout.cols for c in layout.charger_cells}
+    assert charger_rows == {0, 1, 2}
 
 
 # ---------------------------------------------------------------------- options
