@@ -1,7 +1,7 @@
 """Learning curves of learner runs next to a uniformly random valid policy.
 
     python benchmarks/plot_learning_curve.py RUN [RUN ...] --out curve.png
-        [--labels a,b] [--smooth 5] [--random-episodes 20]
+        [--labels A B ...] [--smooth 5] [--random-episodes 20]
 
 Plots the three metrics of the paper (deliveries, episode reward, average path length) from
 each run's ``metrics.csv`` against training steps; the random policy's mean (over
@@ -49,11 +49,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--labels", default=None)
+    ap.add_argument("--labels", nargs="*", default=None, help="one label per run")
     ap.add_argument("--smooth", type=int, default=5, help="moving average over N evaluations")
     ap.add_argument("--random-episodes", type=int, default=20)
     args = ap.parse_args()
-    labels = args.labels.split(",") if args.labels else [r.name for r in args.runs]
+    labels = args.labels or [r.name for r in args.runs]
     cfg = yaml.safe_load((args.runs[0] / "config.yaml").read_text())
     env = WarehouseConfig(**cfg.get("env", {}))
     rnd = run_episodes(
