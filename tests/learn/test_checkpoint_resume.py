@@ -115,3 +115,56 @@ def test_resume_gives_the_same_results_as_an_uninterrupted_run(tmp_path: Path) -
         full.learner.mixer.parameters(), resumed.learner.mixer.parameters(), strict=True
     ):
         assert torch.equal(a, b)
+
+
+def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tmp_path: Path) -> None:
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    sets = [f"--set={k}={json.dumps(v)}" for k, v in TINY.items() if k != "env"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "agvmarl.cli",
+        "train",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--set",
+        "env.max_steps=20",
+        *sets,
+    ]
+    proc = subprocess.Popen(
+        [*cmd, "--set", "total_steps=100000"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline:  # wait for the first periodic checkpoint
+            if (out / "checkpoints" / "last.pt").exists():
+                break
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        stdout, _ = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stdout
+    status = json.loads((out / "status.json").read_text())
+    assert status["state"] == "interrupted" and status["training_step"] > 0
+    assert "--resume" in stdout
+    stopped = status["training_step"]
+    done = subprocess.run(
+        [*cmd, "--resume", "--set", f"total_steps={stopped + 4}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    status = json.loads((out / "status.json").read_text())
+    assert status["state"] == "finished" and status["training_step"] == stopped + 4
