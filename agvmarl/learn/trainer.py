@@ -317,7 +317,7 @@ class Trainer:
             ) from None
         self.env = self.collector.env
         self.sample_rng.bit_generator.state = d["sample_rng"]
-        torch.set_rng_state(d["torch_rng"])
+        torch.set_rng_state(d["torch_rng"].cpu())  # map_location may have moved it
         self.step, self.evals = int(d["step"]), int(d["evals"])
         self.wall_offset = float(d["wall_time"])
         self.cpu_offset = float(d.get("cpu_time", 0.0))
