@@ -15,8 +15,11 @@ import numpy as np
 
 from agvmarl.errors import AgvmarlError
 from agvmarl.sim.config import WarehouseConfig
-from agvmarl.sim.core import N_ACTIONS, WarehouseBatch
+from agvmarl.sim.core import N_ACTIONS, SCALAR_METRICS, WarehouseBatch
 from agvmarl.sim.layout import Layout
+
+# Columns of a run directory's metrics.csv (docs/ARCHITECTURE.md): one row per evaluation.
+METRIC_COLUMNS = ("training_step", "env_steps", "wall_time_s", *SCALAR_METRICS)
 
 
 @runtime_checkable

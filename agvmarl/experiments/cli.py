@@ -7,6 +7,7 @@ import os
 import sys
 from pathlib import Path
 
+from agvmarl.cli import add_overrides_argument
 from agvmarl.errors import AgvmarlError, ConfigError
 
 DEFAULT_ALGOS = "qmix-local,qmix,vdn,iql"
@@ -98,14 +99,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _grid_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="learner option for every run, e.g. --set total_steps=500",
-    )
+    add_overrides_argument(p, "learner option for every run, e.g. --set total_steps=500")
     p.add_argument("--workers", type=int, default=1, help="runs at once (default 1)")
     p.add_argument(
         "--backend",

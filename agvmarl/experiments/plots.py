@@ -21,7 +21,6 @@ import numpy as np
 
 from agvmarl.experiments.runs import (
     HIGHER_IS_BETTER,
-    METRIC_COLUMNS,
     METRIC_LABELS,
     PAPER_METRICS,
     Run,
@@ -31,6 +30,7 @@ from agvmarl.experiments.runs import (
     warehouse_config,
 )
 from agvmarl.experiments.stats import Summary, summarize, t_ppf
+from agvmarl.policy import METRIC_COLUMNS
 
 # Okabe–Ito colours (colour-blind safe); the paper's algorithm gets the strongest one and
 # keeps its colour whatever else is plotted.

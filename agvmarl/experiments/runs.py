@@ -24,18 +24,6 @@ from agvmarl.config import from_mapping
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.sim.config import WarehouseConfig
 
-METRIC_COLUMNS = (
-    "training_step",
-    "env_steps",
-    "wall_time_s",
-    "episode_reward",
-    "deliveries",
-    "avg_path_length",
-    "path_optimality",
-    "idle_fraction",
-    "overridden_actions",
-    "collisions",
-)
 # The paper's three metrics (Fig. 4), in its order.
 PAPER_METRICS = ("episode_reward", "avg_path_length", "deliveries")
 METRIC_LABELS = {

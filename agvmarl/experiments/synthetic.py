@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from agvmarl.experiments.runs import METRIC_COLUMNS
+from agvmarl.policy import METRIC_COLUMNS
 
 # How well each made-up algorithm ends up (fraction of the way from random to good), so the
 # curves look like the paper's ordering; unknown names get a middling value.

@@ -23,26 +23,14 @@ from typing import Any
 
 import yaml
 
+from agvmarl.cli import add_overrides_argument
 from agvmarl.config import from_mapping, nest, parse_override, to_mapping
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.planners import make_planner, planner_names
 from agvmarl.planners.bound import throughput_bound
-from agvmarl.policy import run_episodes
+from agvmarl.policy import METRIC_COLUMNS, run_episodes
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.layout import load_layout
-
-METRIC_COLUMNS = (
-    "training_step",
-    "env_steps",
-    "wall_time_s",
-    "episode_reward",
-    "deliveries",
-    "avg_path_length",
-    "path_optimality",
-    "idle_fraction",
-    "overridden_actions",
-    "collisions",
-)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -56,14 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--layout", default="small", help="built-in name or layout file")
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="warehouse option, e.g. --set pick_steps=5",
-    )
+    add_overrides_argument(p, "warehouse option, e.g. --set pick_steps=5")
     p.add_argument(
         "--option",
         dest="options",
@@ -83,14 +64,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "can beat (docs/throughput_bound.md).",
     )
     b.add_argument("--layout", default="small", help="built-in name or layout file")
-    b.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="warehouse option, e.g. --set n_agents=4",
-    )
+    add_overrides_argument(b, "warehouse option, e.g. --set n_agents=4")
     b.add_argument("--json", action="store_true", help="print all parts of the bound as JSON")
     b.set_defaults(func=run_bound)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from agvmarl.cli import add_overrides_argument
 from agvmarl.config import from_mapping, nest, parse_override
 from agvmarl.policy import RandomPolicy, run_episodes
 from agvmarl.sim.config import WarehouseConfig
@@ -15,14 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--layout", default="small", help="built-in name or layout file")
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="warehouse option, e.g. --set pick_steps=5",
-    )
+    add_overrides_argument(p, "warehouse option, e.g. --set pick_steps=5")
     p.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
     p.set_defaults(func=run)
 

@@ -37,6 +37,16 @@ HEADING_NAMES = ("N", "E", "S", "W")
 # which is the cell itself.
 MOVE_DIR = np.array([[4, h, (h + 1) % 4, (h + 3) % 4, (h + 2) % 4] for h in range(4)])
 
+# The scalar metrics of SPEC §7, in the order of episode_metrics() (plus "visits").
+SCALAR_METRICS = (
+    "episode_reward",
+    "deliveries",
+    "avg_path_length",
+    "path_optimality",
+    "idle_fraction",
+    "overridden_actions",
+    "collisions",
+)
 # Purposes of random draws (one independent stream each).
 _R_CHARGER, _R_HEADING, _R_ORDER, _R_STATION, _R_SHELF, _R_AGENT, _R_STORAGE, _R_RETURN = range(8)
 _U64 = np.uint64
