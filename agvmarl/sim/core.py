@@ -328,8 +328,13 @@ class WarehouseBatch:
         self._agent_tile = np.tile(np.arange(N), B)
         self._agent_offset = (np.arange(B) * N)[:, None]
         self._env_index = np.arange(B)[:, None]
-        # Plane ids (load state * 4 + heading) in the order the stamp indices are built.
+        # Plane ids (load state * 4 + heading) in the order _plane_index lists them.
         self._plane_ids = np.array([lv * 4 + h for lv in range(2) for h in range(4)])
+        # (cells+1, 8): offset of each cell within an env's 8 planes, in that order.
+        rotated = self._rot_index.T
+        self._plane_offsets = self._plane_ids * self.padded_cells + np.concatenate(
+            [rotated, rotated], axis=1
+        )
         # One source array for observation gathers, (B*8 + rows*4, S, S) planes: first each
         # env's "could stand here" grids (2 load states x 4 headings; shelves update them
         # incrementally), then the distance table's rows, each rotated for the 4 headings.
@@ -410,14 +415,13 @@ class WarehouseBatch:
         S = self.padded_side
         for h in range(4):
             self._stand[:, :, h] = np.rot90(self.padded_passable.reshape(S, S), k=h)
-        self._set_stand_loaded(
-            np.repeat(np.arange(B), self.layout.shelf_cells.size),
-            np.tile(self.layout.shelf_cells, B),
-            0.0,
-        )
+        shelf_envs = np.repeat(np.arange(B), self.layout.shelf_cells.size)
+        shelf_cells = np.tile(self.layout.shelf_cells, B)
+        self._obs_src.reshape(-1)[self._plane_index(shelf_envs, shelf_cells)[:, 4:]] = 0.0
         self.open_tasks[:] = 0
         self.visits[:] = 0
         np.add.at(self.visits.reshape(-1), (self.pos + self._env_offset).ravel(), 1)
+        self._paint_planes(np.repeat(np.arange(B), N), self.pos.ravel(), occupied=True)
         for acc in self._acc.values():
             acc[:] = 0.0
         self._assign()
@@ -673,6 +677,10 @@ class WarehouseBatch:
         move_dir = MOVE_DIR[self.heading, actions]
         self.heading = np.where(moved, move_dir, self.heading)
         self.pos = final
+        if moved.any():  # keep the observation planes' "another AGV is here" cells current
+            b, n = np.nonzero(moved)
+            self._paint_planes(b, old_pos[b, n], occupied=False)
+            self._paint_planes(b, final[b, n], occupied=True)
         self.t += 1
         acc = self._acc
         acc["collisions"] += self._count_collisions(old_pos, final, old_loaded, old_shelf_under)
@@ -741,7 +749,6 @@ class WarehouseBatch:
         if lift.any():
             flat_shelf[here[lift]] = False
             b, n = np.nonzero(lift)
-            self._set_stand_loaded(b, self.pos[b, n], 1.0)
             flat_req[here[lift]] = False
             self.loaded |= lift
             self.status[lift] = TO_PSE
@@ -760,8 +767,6 @@ class WarehouseBatch:
                 self._send_to_storage(done)
         if lay_down.any():
             flat_shelf[here[lay_down]] = True
-            b, n = np.nonzero(lay_down)
-            self._set_stand_loaded(b, self.pos[b, n], 0.0)
             self.reserved.reshape(-1)[here[lay_down]] = False
             self.loaded &= ~lay_down
             self.status[lay_down] = WAITING
@@ -889,20 +894,33 @@ class WarehouseBatch:
         self.rank = np.argsort(self.order, axis=1)
 
     # ------------------------------------------------------------------ observations
-    def _set_stand_loaded(self, envs: np.ndarray, cells: np.ndarray, value: float) -> None:
-        """Mark ``cells`` (not) standable for loaded AGVs in all four rotated grids."""
-        flat = self._stand.reshape(self.num_envs, 2, 4, -1)
-        for h in range(4):
-            flat[envs, 1, h, self._rot_index[h, cells]] = value
+    def _plane_index(self, envs: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """``(M, 8)`` indices into the observation source of ``cells`` in the 8 "could stand
+        here" planes (unloaded N E S W, loaded N E S W) of environments ``envs``."""
+        return (envs * (8 * self.padded_cells))[:, None] + self._plane_offsets[cells]
+
+    def _paint_planes(self, envs: np.ndarray, cells: np.ndarray, occupied: bool) -> None:
+        """Mark ``cells`` as holding an AGV (0 in all planes), or restore what they are now
+        (passable; for loaded AGVs also no resting shelf) when the AGV has left."""
+        index = self._plane_index(envs, cells)
+        flat = self._obs_src.reshape(-1)
+        if occupied:
+            flat[index] = 0.0
+            return
+        free = self.passable[cells]
+        values = np.empty(index.shape, dtype=np.float32)
+        values[:, :4] = free[:, None]
+        values[:, 4:] = (free & ~self.shelf.reshape(-1)[cells + envs * (self.n_cells + 1)])[:, None]
+        flat[index] = values
 
     def observations(self, out: np.ndarray | None = None) -> np.ndarray:
         """``(B, N, 2, v, v)`` float32 local views, rotated so the heading is row 0 (SPEC §5).
 
         Each window is an axis-aligned block of a plane pre-rotated for the AGV's heading, so
         both channels come from one gather of window rows (v contiguous floats each): channel
-        0 from the env's "could stand here" plane (unloaded / loaded variant) with every
-        AGV's cell stamped out for the gather, channel 1 from the plane of the AGV's target
-        in the distance table. ``out`` may be a preallocated array to fill.
+        0 from the env's "could stand here" plane (unloaded / loaded variant, kept current as
+        AGVs move and shelves are lifted), channel 1 from the plane of the AGV's target in
+        the distance table. ``out`` may be a preallocated array to fill.
         """
         B, N = self.num_envs, self.n_agents
         v, p, S = self.config.view_size, self.pad, self.padded_side
@@ -918,15 +936,7 @@ class WarehouseBatch:
         planes[..., 1] = (B * 8) + self._dist_row * 4 + heading
         corner = self._window_row[heading, pos] * S + self._window_col[heading, pos]
         rows = (planes * (S * S) + corner[..., None])[..., None] + self._row_steps  # (B,N,2,v)
-        # Stamp out the cells with an AGV in all 8 planes of its env, gather, restore.
-        stamp = (self._env_index[..., None] * 8 + self._plane_ids) * self.padded_cells + (
-            self._rot_index[:, pos].transpose(1, 2, 0)[..., None, :].repeat(2, axis=2)
-        ).reshape(B, N, 8)
-        flat_src = self._obs_src.reshape(-1)
-        saved = flat_src[stamp]
-        flat_src[stamp] = 0.0
         gathered = self._obs_rows[rows].view(np.float32).reshape(B, N, 2, v, v)
-        flat_src[stamp] = saved
         if out is None:
             out = gathered
         else:
