@@ -340,6 +340,18 @@ class WarehouseBatch:
         # incrementally), then the distance table's rows, each rotated for the 4 headings.
         S, rows = self.padded_side, self._n_obs_rows
         self._obs_src = np.zeros((B * 8 + rows * 4, S, S), dtype=np.float32)
+        self._bind_views()
+        self._row_steps = np.arange(self.config.view_size) * S
+        self._moves_cache: _Moves | None = None
+        self._chosen: tuple | None = None
+        self._version = 0
+        self._explore_rng = np.random.default_rng(0)
+
+    _VIEWS = ("_stand", "_obs_dist_rot", "_obs_rows")
+
+    def _bind_views(self) -> None:
+        """Views that share ``_obs_src``'s memory (rebuilt after unpickling, see below)."""
+        B, S, rows = self.num_envs, self.padded_side, self._n_obs_rows
         self._stand = self._obs_src[: B * 8].reshape(B, 2, 4, S, S)
         self._obs_dist_rot = self._obs_src[B * 8 :].reshape(rows, 4, S, S)
         # The same memory seen as overlapping rows of v floats (one "item" per start cell), so
@@ -349,11 +361,19 @@ class WarehouseBatch:
         self._obs_rows = np.ndarray(
             shape=(flat.size - v + 1,), dtype=np.dtype((np.void, 4 * v)), buffer=flat, strides=(4,)
         )
-        self._row_steps = np.arange(v) * S
-        self._moves_cache: _Moves | None = None
-        self._chosen: tuple | None = None
-        self._version = 0
-        self._explore_rng = np.random.default_rng(0)
+
+    def __getstate__(self) -> dict[str, object]:
+        # Pickle copies every array on its own, which would cut the views off _obs_src
+        # (and blow the overlapping row view up v times): leave them out, rebind on load.
+        state = self.__dict__.copy()
+        for name in self._VIEWS:
+            state.pop(name, None)
+        state["_moves_cache"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._bind_views()
 
     # ------------------------------------------------------------------ randomness
     def _keys(
@@ -363,9 +383,11 @@ class WarehouseBatch:
         seeds = self.seeds if envs is None else self.seeds[envs]
         ep = self.episode if envs is None else self.episode[envs]
         t = self.t if envs is None else self.t[envs]
-        counter = (ep.astype(np.uint64) * _U64(0x100000000) + t.astype(np.uint64)) * _U64(64)
-        counter = counter + _U64(purpose * 1_000_003 + sub)
-        base = _mix64(_mix64(seeds ^ _mix64(counter + _GOLDEN)))
+        # (episode, step) and (purpose, sub-draw) are hashed as separate 64-bit words, so no
+        # two draws share a stream whatever the number of steps or sub-draws.
+        step_word = ep.astype(np.uint64) * _U64(0x100000000) + t.astype(np.uint64)
+        draw_word = _mix64(np.array([(purpose << 32) | sub], dtype=np.uint64) + _GOLDEN)
+        base = _mix64(_mix64(seeds ^ _mix64(step_word + _GOLDEN)) ^ draw_word)
         size = int(np.prod(shape)) if shape else 1
         idx = (np.arange(1, size + 1, dtype=np.uint64) * _GOLDEN).reshape(shape)
         return _mix64(base.reshape((-1,) + (1,) * len(shape)) + idx)
