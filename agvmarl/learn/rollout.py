@@ -67,16 +67,18 @@ class Collector:
         self.episodes_started = 0
         self.env_steps = 0
         self.sim_time = 0.0
+        self.sim_cpu = 0.0  # CPU seconds of this thread inside the environment
         self.act_time = 0.0
         self.returns: list[float] = []  # team return of each finished training episode
         self._start()
 
     def _start(self) -> None:
         env = self.env
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         env.reset(seed=train_seeds(self.run_seed, self.episodes_started, env.num_envs))
         obs, state, mask = env.observations(), env.state(), env.state_mask()
         self.sim_time += time.perf_counter() - t0
+        self.sim_cpu += time.thread_time() - c0
         self.episodes_started += env.num_envs
         self.hidden = self.agent.init_hidden(env.num_envs, self.device)
         self.active = np.ones(env.num_envs, dtype=bool)
@@ -97,11 +99,12 @@ class Collector:
         for _ in range(n_steps):
             t0 = time.perf_counter()
             q, self.hidden = greedy_q(self.agent, self.steps["obs"][-1], self.hidden, self.device)
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.thread_time()
             actions, _ = env.choose(q, epsilon, self.rng)
             result = env.step(actions)
             obs, state, mask = env.observations(), env.state(), env.state_mask()
             t2 = time.perf_counter()
+            self.sim_cpu += time.thread_time() - c1
             self.act_time += t1 - t0
             self.sim_time += t2 - t1
             s = self.steps
@@ -161,6 +164,7 @@ class Collector:
             "episodes_started": self.episodes_started,
             "env_steps": self.env_steps,
             "sim_time": self.sim_time,
+            "sim_cpu": self.sim_cpu,
             "act_time": self.act_time,
             "returns": self.returns,
         }
@@ -172,6 +176,7 @@ class Collector:
 
         self.rng.bit_generator.state = d["rng"]
         self.env_steps, self.sim_time = int(d["env_steps"]), float(d["sim_time"])
+        self.sim_cpu = float(d.get("sim_cpu", 0.0))
         self.act_time, self.returns = float(d["act_time"]), list(d["returns"])
         self.episodes_started = int(d["episodes_started"])
         if d["env"] is None:
@@ -191,7 +196,7 @@ def greedy_episodes(
     seeds: Sequence[int],
     device: torch.device,
     max_steps: int = 1_000_000,
-) -> tuple[list[dict[str, float]], float]:
+) -> tuple[list[dict[str, float]], dict[str, float]]:
     """Run ``env.num_envs`` greedy episodes (``seeds``, one per env) to their end.
 
     ``agent`` may be a list of K networks (e.g. snapshots taken at several training steps):
@@ -199,8 +204,9 @@ def greedy_episodes(
     evaluations share one batched simulation. Each network sees only its own slice and the
     environments are independent, so the results equal K separate evaluations.
 
-    Returns per-episode metrics (``env.episode_metrics()`` without ``visits``) and the
-    seconds spent inside the environment.
+    Returns per-episode metrics (``env.episode_metrics()`` without ``visits``) and timings:
+    ``sim`` (wall seconds inside the environment), ``sim_cpu`` and ``cpu`` (CPU seconds of
+    this thread inside the environment and in all).
     """
     agents = [agent] if isinstance(agent, AgentNetwork) else list(agent)
     B = env.num_envs
@@ -208,10 +214,13 @@ def greedy_episodes(
         raise ValueError(f"{B} environments do not split evenly over {len(agents)} networks")
     per = B // len(agents)
     sim = 0.0
-    t0 = time.perf_counter()
+    c_start = time.thread_time()
+    sim_cpu = 0.0
+    t0, c0 = time.perf_counter(), time.thread_time()
     env.reset(seed=list(seeds))
     obs = env.observations()
     sim += time.perf_counter() - t0
+    sim_cpu += time.thread_time() - c0
     hidden = [a.init_hidden(per, device) for a in agents]
     active = np.ones(B, dtype=bool)
     for _ in range(max_steps):
@@ -220,16 +229,18 @@ def greedy_episodes(
             q[k * per : (k + 1) * per], hidden[k] = greedy_q(
                 a, obs[k * per : (k + 1) * per], hidden[k], device
             )
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         actions, _ = env.choose(q)
         result = env.step(actions)
         active &= ~(np.asarray(result.terminated) | np.asarray(result.truncated))
         if active.any():
             obs = env.observations()
         sim += time.perf_counter() - t0
+        sim_cpu += time.thread_time() - c0
         if not active.any():
             break
     metrics = env.episode_metrics()
     metrics.pop("visits", None)
     per_episode = [{k: float(v[i]) for k, v in metrics.items()} for i in range(B)]
-    return per_episode, sim
+    timing = {"sim": sim, "sim_cpu": sim_cpu, "cpu": time.thread_time() - c_start}
+    return per_episode, timing

@@ -95,6 +95,10 @@ class Timers:
     update: float = 0.0
     eval: float = 0.0
     eval_sim: float = 0.0
+    eval_sim_cpu: float = 0.0
+    eval_cpu: float = 0.0
+    update_cpu: float = 0.0  # CPU seconds of the main thread (= wall on an idle machine)
+    main_cpu: float = 0.0
     store: float = 0.0
     checkpoint: float = 0.0
 
@@ -210,6 +214,8 @@ class Trainer:
         wall = self.wall_time()
         t = self.timers
         sim = self.collector.sim_time + t.eval_sim
+        sim_cpu = self.collector.sim_cpu + t.eval_sim_cpu
+        main_cpu = t.main_cpu + time.thread_time() - self._main_cpu_start
         status = {
             "state": state,
             "algo": self.cfg.algo,
@@ -236,6 +242,15 @@ class Trainer:
                 "store": round(t.store, 3),
                 "checkpoint": round(t.checkpoint, 3),
             },
+            # The main thread's CPU seconds: what the loop costs on an otherwise idle machine
+            # (prefetch runs on a second core), immune to other processes' load.
+            "main_thread_cpu_s": {
+                "total": round(main_cpu, 3),
+                "update_per_training_step": round(t.update_cpu / max(self.step, 1), 5),
+                "sim": round(sim_cpu, 3),
+                "sim_fraction": round(sim_cpu / max(main_cpu, 1e-9), 4),
+                "eval": round(t.eval_cpu, 3),
+            },
             "replay_bytes": self.buffer.nbytes,
             "replay_bytes_per_episode": round(self.buffer.nbytes / max(len(self.buffer), 1)),
             "exact_resume": self.exact_resume,
@@ -259,6 +274,9 @@ class Trainer:
     def save_checkpoint(self) -> None:
         self.flush_evals()  # checkpoints never hold pending evaluations
         self._join_prefetch()  # ... but may hold the batch of the next training step
+        now = time.thread_time()
+        self.timers.main_cpu += now - self._main_cpu_start
+        self._main_cpu_start = now
         t0 = time.perf_counter()
         cfg_map = to_mapping(self.cfg)
         ckpt.save(
@@ -370,10 +388,12 @@ class Trainer:
         if K not in self._eval_envs:
             self._eval_envs[K] = self.spec.make(K * E)
         seeds = [s for p in self.pending for s in eval_seeds(cfg.seed, p["index"] * E, E)]
-        episodes, sim = greedy_episodes(
+        episodes, timing = greedy_episodes(
             [p["agent"] for p in self.pending], self._eval_envs[K], seeds, self.device
         )
-        self.timers.eval_sim += sim
+        self.timers.eval_sim += timing["sim"]
+        self.timers.eval_sim_cpu += timing["sim_cpu"]
+        self.timers.eval_cpu += timing["cpu"]
         self.timers.eval += time.perf_counter() - t0
         for k, p in enumerate(self.pending):
             means = mean_metrics(episodes[k * E : (k + 1) * E])
@@ -419,6 +439,7 @@ class Trainer:
         (self.out / "config.yaml").write_text(config_to_yaml(cfg))
         self._t_start = time.perf_counter()
         self._cpu_start = time.process_time()
+        self._main_cpu_start = time.thread_time()
         self.writer = _tensorboard(self.out / "tb", purge_step=self.step or None)
         state = "running"
         self._write_status(state)
@@ -449,9 +470,10 @@ class Trainer:
                         continue
                     t0 = time.perf_counter()
                     batch = self._next_batch()
-                    t1 = time.perf_counter()
+                    t1, c1 = time.perf_counter(), time.thread_time()
                     self.last_stats = self.learner.update(batch)
                     t2 = time.perf_counter()
+                    self.timers.update_cpu += time.thread_time() - c1
                     self.timers.sample += t1 - t0
                     self.timers.update += t2 - t1
                     self.step += 1
