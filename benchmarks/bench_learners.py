@@ -50,7 +50,6 @@ def bench_training(layout: str, steps: int, overrides: dict) -> dict:
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         buffer = trainer.buffer
         t = status["timings_s"]
-        # The loop's time per training step, without the prefill before the first step.
         prefill_env_steps = cfg.learning_starts * 500
         return {
             "layout": layout,
@@ -63,6 +62,9 @@ def bench_training(layout: str, steps: int, overrides: dict) -> dict:
             "sample_s_per_step": round(t["sample"] / steps, 4),
             "loop_s_per_step": round(wall / steps, 4),
             "sim_fraction": status["sim_fraction"],
+            "cpu_update_s_per_step": status["main_thread_cpu_s"]["update_per_training_step"],
+            "cpu_sim_fraction": status["main_thread_cpu_s"]["sim_fraction"],
+            "cpu_main_thread_s": status["main_thread_cpu_s"]["total"],
             "timings_s": t,
             "prefill_env_steps": prefill_env_steps,
             "replay_bytes_per_episode": round(buffer.nbytes / max(len(buffer), 1)),
@@ -108,36 +110,54 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=8, help="episodes for the memory figure")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     ap.add_argument("--json", default=None)
+    ap.add_argument(
+        "--model",
+        action="append",
+        default=[],
+        metavar="LAYOUT=RUN",
+        help="measure replay memory on episodes of this trained run's network instead",
+    )
     args = ap.parse_args()
     overrides = dict(parse_override(o) for o in args.overrides)
+    models = dict(m.split("=", 1) for m in args.model)
     load = os.getloadavg()
     results = {"threads": torch.get_num_threads(), "load_before": load, "runs": [], "memory": []}
     for layout in args.layouts.split(","):
         run = bench_training(layout, args.steps, overrides)
         agent, cfg = run.pop("agent"), run.pop("cfg")
+        if layout in models:
+            from agvmarl.learn.policy import load_model
+
+            _, agent, _ = load_model(models[layout])
         results["runs"].append(run)
         print(json.dumps(run))
         for eps in args.epsilon:
             mem = bench_memory(layout, agent, cfg, eps, args.episodes)
+            mem["network"] = models.get(layout, "this benchmark's run")
             results["memory"].append(mem)
             print(json.dumps(mem))
     results["load_after"] = os.getloadavg()
     print(
-        "\n| layout | training steps | env-steps/s | s/step (update) | s/step (sample) "
-        "| s/step (loop) | sim share | wall s | CPU s |"
+        "\n| layout | training steps | env-steps/s | update s/step (wall / CPU) | "
+        "sample wait s/step | loop s/step | sim share (wall / CPU) | wall s | CPU s |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for r in results["runs"]:
         print(
             f"| {r['layout']} | {r['training_steps']} | {r['env_steps_per_s']} | "
-            f"{r['update_s_per_step']} | {r['sample_s_per_step']} | {r['loop_s_per_step']} | "
-            f"{r['sim_fraction']:.1%} | {r['wall_s']} | {r['cpu_s']} |"
+            f"{r['update_s_per_step']} / {r['cpu_update_s_per_step']} | "
+            f"{r['sample_s_per_step']} | {r['loop_s_per_step']} | "
+            f"{r['sim_fraction']:.1%} / {r['cpu_sim_fraction']:.1%} | {r['wall_s']} | "
+            f"{r['cpu_s']} |"
         )
-    print("\n| layout | ε | bytes/episode | GiB for 5000 | float16 obs+state bytes/episode |")
-    print("|---|---|---|---|---|")
+    print(
+        "\n| layout | network | ε | bytes/episode | GiB for 5000 | "
+        "float16 obs+state bytes/episode |"
+    )
+    print("|---|---|---|---|---|---|")
     for m in results["memory"]:
         print(
-            f"| {m['layout']} | {m['epsilon']} | {m['bytes_per_episode']} | "
+            f"| {m['layout']} | {m['network']} | {m['epsilon']} | {m['bytes_per_episode']} | "
             f"{m['gib_for_5000']} | {m['float16_obs_state_bytes_per_episode']} |"
         )
     print(f"\nload average before/after: {load} / {results['load_after']}")
