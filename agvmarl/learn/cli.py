@@ -72,6 +72,10 @@ def run_train(args: argparse.Namespace) -> int:
     from agvmarl.learn.config import resolve_config
 
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a directory")
+    if any(parent.exists() and not parent.is_dir() for parent in out.parents):
+        raise ConfigError(f"--out {out}: a parent path is a file, not a directory")
     overrides = _overrides(args)
     if args.resume:
         cfg_path = out / "config.yaml"
@@ -79,7 +83,12 @@ def run_train(args: argparse.Namespace) -> int:
             from agvmarl.errors import CheckpointError
 
             raise CheckpointError(f"{out}: no run to resume (no config.yaml)")
-        base = yaml.safe_load(cfg_path.read_text()) or {}
+        try:
+            base = yaml.safe_load(cfg_path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{cfg_path}: not valid YAML ({exc.__class__.__name__})") from exc
+        if not isinstance(base, dict):
+            raise ConfigError(f"{cfg_path}: expected a mapping of config keys")
         if args.algo is not None and args.algo != base.get("algo"):
             raise ConfigError(
                 f"--resume: the run in {out} is {base.get('algo')!r}, not {args.algo!r}"
