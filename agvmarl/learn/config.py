@@ -84,7 +84,7 @@ class TrainConfig:
     epsilon_anneal_steps: int = 50_000  # env steps of the linear decay
     buffer_size: int = 5000  # episodes kept in the replay buffer
     learning_starts: int = 16  # complete episodes in the buffer before training starts
-    replay_compression: int = 3  # zlib level of stored blocks; 0: store uncompressed
+    replay_compression: int = 6  # zlib level of stored blocks; 0: store uncompressed
     replay_block: int = 50  # steps per stored block
     prefetch: bool = True  # sample the next batch in a thread while this one trains
     replay_float_bits: int = 7  # float16 mantissa bits kept for non-palette floats (<= 10)
