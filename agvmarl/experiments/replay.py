@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from agvmarl.experiments.sources import Source
-from agvmarl.policy import run_episodes
+from agvmarl.policy import METRIC_COLUMNS, run_episodes
 from agvmarl.sim.core import STATUS_NAMES
 from agvmarl.sim.layout import CODE_TO_CHAR, DIRECTIONS, Layout
 
@@ -36,15 +36,7 @@ CELL_COLOURS = {
     "P": "#2ca25f",
 }
 SHELF_COLOUR = "#a6761d"
-METRIC_ORDER = (
-    "episode_reward",
-    "deliveries",
-    "avg_path_length",
-    "path_optimality",
-    "idle_fraction",
-    "overridden_actions",
-    "collisions",
-)
+METRIC_ORDER = METRIC_COLUMNS[3:]  # the SPEC §7 scalars, after the run bookkeeping columns
 
 
 @dataclass
