@@ -76,7 +76,10 @@ def bench_training(layout: str, steps: int, overrides: dict) -> dict:
 def bench_memory(layout: str, agent: torch.nn.Module, cfg, epsilon: float, episodes: int) -> dict:
     env = env_factory(layout, cfg.env).make(episodes)
     col = Collector(env, agent, torch.device("cpu"), 123, np.random.default_rng(0))
-    (batch,) = col.collect(100_000, epsilon)[:1]
+    done: list = []
+    while not done:  # one batch of complete episodes
+        done = col.collect(1, epsilon)
+    batch = done[0]
     buf = EpisodeBuffer(
         5000,
         env.n_agents,

@@ -42,7 +42,7 @@ class Encoder(nn.Module):
             for out in channels:
                 if min(h, w) < 3:
                     break  # too small for another 3x3 convolution
-                layers += [nn.Conv2d(c, out, 3, stride=stride), nn.ReLU()]
+                layers += [nn.Conv2d(c, out, 3, stride=stride), nn.ReLU(inplace=True)]
                 c, h, w = out, (h - 3) // stride + 1, (w - 3) // stride + 1
             layers.append(nn.Flatten())
             flat = c * h * w
@@ -53,7 +53,7 @@ class Encoder(nn.Module):
                 flat *= s
             layers.append(nn.Flatten())
             self.image = None
-        layers += [nn.Linear(flat, out_dim), nn.ReLU()]
+        layers += [nn.Linear(flat, out_dim), nn.ReLU(inplace=True)]
         self.net = nn.Sequential(*layers)
         self.out_dim = out_dim
 
