@@ -1,4 +1,4 @@
-"""Real learning: a couple of CPU minutes of qmix-local beat random valid actions clearly."""
+"""Real learning: ~15 s of CPU training of qmix-local beat random valid actions clearly."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def test_qmix_local_beats_random_on_a_small_generated_warehouse(tmp_path: Path) 
         algo="qmix-local",
         config={
             "env": env,
-            "total_steps": 150,
+            "total_steps": 300,
             "num_envs": 8,
             "rollout_steps": 4,
             "learning_starts": 8,
@@ -44,7 +44,7 @@ def test_qmix_local_beats_random_on_a_small_generated_warehouse(tmp_path: Path) 
             "eval_batch": 4,
             "target_update_interval": 50,
             "lr": 1e-3,
-            "threads": 2,
+            "threads": 1,
         },
         out=tmp_path / "run",
     )
@@ -57,5 +57,5 @@ def test_qmix_local_beats_random_on_a_small_generated_warehouse(tmp_path: Path) 
     )
     assert result.mean["collisions"] == 0
     # A clear margin on the mean, and better than random in most episodes.
-    assert learned.mean() >= 3 * random_deliveries + 3
+    assert learned.mean() >= 4 * random_deliveries + 4
     assert (learned > random_deliveries).mean() >= 0.8
