@@ -18,9 +18,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from agvmarl.config import from_mapping
+from agvmarl.config import from_mapping, load_yaml_mapping
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.sim.config import WarehouseConfig
 
@@ -102,12 +101,7 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
     path = Path(run_dir) / "config.yaml"
     if not path.is_file():
         raise AgvmarlError(f"{run_dir}: not a run directory (no config.yaml)")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise AgvmarlError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
-    if not isinstance(data, dict):
-        raise AgvmarlError(f"{path}: expected a mapping at the top level")
+    data = load_yaml_mapping(path)
     return data
 
 

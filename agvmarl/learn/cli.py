@@ -66,8 +66,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, object]:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    import yaml
 
+    from agvmarl.config import load_yaml_mapping
     from agvmarl.errors import ConfigError
     from agvmarl.learn.config import resolve_config
 
@@ -83,12 +83,7 @@ def run_train(args: argparse.Namespace) -> int:
             from agvmarl.errors import CheckpointError
 
             raise CheckpointError(f"{out}: no run to resume (no config.yaml)")
-        try:
-            base = yaml.safe_load(cfg_path.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{cfg_path}: not valid YAML ({exc.__class__.__name__})") from exc
-        if not isinstance(base, dict):
-            raise ConfigError(f"{cfg_path}: expected a mapping of config keys")
+        base = load_yaml_mapping(cfg_path)
         if args.algo is not None and args.algo != base.get("algo"):
             raise ConfigError(
                 f"--resume: the run in {out} is {base.get('algo')!r}, not {args.algo!r}"
