@@ -98,14 +98,20 @@ def test_missing_and_corrupted_checkpoints(tmp_path: Path) -> None:
 
 
 def test_resume_gives_the_same_results_as_an_uninterrupted_run(tmp_path: Path) -> None:
-    full = trainer(tmp_path / "full")
+    # 24 steps of 2 envs x 2 rollout steps: 20-step episodes end at steps 10 and 20, so
+    # episodes collected after the resume at step 5 reach the buffer and get trained on
+    # (a resume that restored the simulator wrongly would change the weights).
+    long = {"total_steps": 24, "eval_every": 4}
+    full = trainer(tmp_path / "full", **long)
     full.run()
-    part = trainer(tmp_path / "part")
-    status = part.run(stop_at=3)  # like Ctrl-C after training step 3
-    assert status["state"] == "interrupted" and status["training_step"] == 3
-    resumed = trainer(tmp_path / "part", resume=True)
-    assert resumed.step == 3
+    part = trainer(tmp_path / "part", **long)
+    status = part.run(stop_at=5)  # like Ctrl-C after training step 5
+    assert status["state"] == "interrupted" and status["training_step"] == 5
+    stored_at_stop = len(part.buffer)
+    resumed = trainer(tmp_path / "part", resume=True, **long)
+    assert resumed.step == 5
     assert resumed.run()["state"] == "finished"
+    assert len(resumed.buffer) > stored_at_stop  # post-resume episodes were stored
     assert rows(tmp_path / "part") == rows(tmp_path / "full")
     for a, b in zip(
         full.learner.agent.parameters(), resumed.learner.agent.parameters(), strict=True
