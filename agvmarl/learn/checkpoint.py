@@ -29,13 +29,20 @@ def save(obj: dict[str, Any], path: Path) -> None:
     os.replace(tmp, path)
 
 
-def load(path: str | Path, device: str | torch.device = "cpu") -> dict[str, Any]:
-    """Load a checkpoint written by :func:`save`."""
+def load(
+    path: str | Path, device: str | torch.device = "cpu", weights_only: bool = True
+) -> dict[str, Any]:
+    """Load a checkpoint written by :func:`save`.
+
+    ``weights_only`` (the default, for ``model.pt``) unpickles only tensors and plain
+    containers, so a model file from elsewhere cannot run code; ``last.pt`` holds the
+    environments and random generators and needs the full unpickler (your own runs only).
+    """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no checkpoint there")
     try:
-        obj = torch.load(path, map_location=device, weights_only=False)
+        obj = torch.load(path, map_location=device, weights_only=weights_only)
     except Exception as exc:  # truncated, not a torch file, unpickling error, ...
         raise CheckpointError(
             f"{path}: corrupted or unreadable checkpoint ({type(exc).__name__})"

@@ -317,7 +317,7 @@ class Trainer:
 
     def _load(self) -> None:
         path = self.ckpt_dir / "last.pt"
-        d = ckpt.load(path, self.device)
+        d = ckpt.load(path, self.device, weights_only=False)
         if d.get("shapes") != self.shapes:
             raise CheckpointError(
                 f"{path}: environment sizes {d.get('shapes')} differ from {self.shapes}"

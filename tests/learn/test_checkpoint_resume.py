@@ -97,6 +97,20 @@ def test_missing_and_corrupted_checkpoints(tmp_path: Path) -> None:
         Run(tmp_path / "r")
 
 
+class _Payload:
+    """Stands for arbitrary code inside a pickle."""
+
+
+def test_model_files_are_loaded_without_arbitrary_unpickling(tmp_path: Path) -> None:
+    from agvmarl.learn import checkpoint
+
+    path = tmp_path / "model.pt"
+    torch.save({"format_version": checkpoint.FORMAT_VERSION, "x": _Payload()}, path)
+    with pytest.raises(CheckpointError, match="unreadable"):
+        checkpoint.load(path)
+    assert isinstance(checkpoint.load(path, weights_only=False)["x"], _Payload)
+
+
 def test_resume_gives_the_same_results_as_an_uninterrupted_run(tmp_path: Path) -> None:
     # 24 steps of 2 envs x 2 rollout steps: 20-step episodes end at steps 10 and 20, so
     # episodes collected after the resume at step 5 reach the buffer and get trained on
