@@ -181,14 +181,15 @@ def _run_grid(
     if not args.synthetic:
         sweep.require_backends(specs)
     sweep.write_manifest(out, algos, layouts, seeds, preset, args.overrides, args.synthetic)
-    report = sweep.run_sweep(
-        specs,
-        run_fn,
-        workers=args.workers,
-        backend=args.backend,
-        address=args.address,
-        cpus_per_run=args.cpus_per_run,
-    )
+    with sweep.sigterm_as_interrupt():
+        report = sweep.run_sweep(
+            specs,
+            run_fn,
+            workers=args.workers,
+            backend=args.backend,
+            address=args.address,
+            cpus_per_run=args.cpus_per_run,
+        )
     print(
         f"{len(report.ran)} ran, {len(report.skipped)} skipped (finished), "
         f"{len(report.failed)} failed; results in {out}"

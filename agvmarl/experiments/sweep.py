@@ -13,8 +13,10 @@ import argparse
 import contextlib
 import importlib.util
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -373,6 +375,8 @@ def run_one(spec: RunSpec) -> str:
     Shells out to ``python -m agvmarl.cli train …`` so each run has its own process (torch
     state, memory) wherever it executes; the output goes to ``RUN/sweep.log``.
     """
+    if _stopping:  # a run queued in a worker after the sweep was stopped
+        raise KeyboardInterrupt
     run_dir = Path(spec.run_dir)
     argv = _command_argv(spec)
     env = dict(os.environ)
@@ -384,13 +388,19 @@ def run_one(spec: RunSpec) -> str:
         with log_path.open("a") as log:
             log.write(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} agvmarl {' '.join(argv)}\n")
             log.flush()
-            proc = subprocess.run(
+            # Its own session: a Ctrl-C reaches the run only through us, exactly once.
+            proc = subprocess.Popen(
                 [sys.executable, "-m", "agvmarl.cli", *argv],
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 env=env,
-                check=False,
+                start_new_session=True,
             )
+            try:
+                proc.wait()
+            except KeyboardInterrupt:
+                _stop_child(proc)
+                raise
     if proc.returncode != 0:
         tail = log_path.read_text(errors="replace").strip().splitlines()[-1:]
         raise AgvmarlError(
@@ -399,6 +409,58 @@ def run_one(spec: RunSpec) -> str:
             + f" (see {log_path})"
         )
     return str(read_status(run_dir).get("state", "unknown"))
+
+
+# Seconds a stopped run gets to finish its training step and write its checkpoint.
+STOP_GRACE_S = 600.0
+
+
+def _stop_child(proc: subprocess.Popen[bytes]) -> None:
+    """Ask a run to stop like Ctrl-C does (it checkpoints) and wait for it to exit."""
+    old = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=STOP_GRACE_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+_stopping = False  # set in a pool worker once the sweep told it to stop
+
+
+def _worker_stop(signum: int, frame: Any) -> None:
+    global _stopping
+    _stopping = True
+    raise KeyboardInterrupt
+
+
+def _worker_init() -> None:
+    """Pool workers leave the terminal's Ctrl-C to the parent, which sends SIGTERM."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _worker_stop)
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Treat SIGTERM (``kill``, a scheduler) like Ctrl-C while the sweep runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 # ---------------------------------------------------------------------------- many runs
@@ -487,22 +549,32 @@ def _run_pool(
     done: Callable[[RunSpec, str | None, str | None], None],
 ) -> None:
     # "spawn": workers start clean (no inherited locks or threads), the same on every OS.
-    with ProcessPoolExecutor(
-        max_workers=min(workers, len(todo)), mp_context=get_context("spawn")
-    ) as pool:
-        pending: dict[Future[str], RunSpec] = {pool.submit(_call, run_fn, s): s for s in todo}
-        try:
-            while pending:
-                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    spec = pending.pop(fut)
-                    try:
-                        done(spec, fut.result(), None)
-                    except Exception as exc:  # a worker's failure is that run's failure
-                        done(spec, None, f"{type(exc).__name__}: {exc}")
-        except KeyboardInterrupt:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
+    pool = ProcessPoolExecutor(
+        max_workers=min(workers, len(todo)),
+        mp_context=get_context("spawn"),
+        initializer=_worker_init,
+    )
+    pending: dict[Future[str], RunSpec] = {pool.submit(_call, run_fn, s): s for s in todo}
+    try:
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                spec = pending.pop(fut)
+                try:
+                    done(spec, fut.result(), None)
+                except Exception as exc:  # a worker's failure is that run's failure
+                    done(spec, None, f"{type(exc).__name__}: {exc}")
+    except KeyboardInterrupt:
+        # Each worker stops its run (which checkpoints) and exits; wait for all of them,
+        # so nothing keeps training after the sweep says it stopped.
+        for fut in pending:
+            fut.cancel()
+        for process in list(getattr(pool, "_processes", {}).values()):
+            with contextlib.suppress(ProcessLookupError, OSError):
+                os.kill(process.pid, signal.SIGTERM)
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 def _run_ray(

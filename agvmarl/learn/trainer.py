@@ -104,15 +104,22 @@ class Timers:
 
 
 class StopRequest:
-    """SIGINT -> finish the step, checkpoint, stop. A second Ctrl-C interrupts at once."""
+    """SIGINT or SIGTERM -> finish the step, checkpoint, stop. A second one stops at once.
+
+    SIGTERM is what ``kill``, cluster schedulers and preemption send before SIGKILL, so a
+    run stopped that way keeps its progress too.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self) -> None:
         self.requested = False
-        self._old: Any = None
+        self._old: dict[int, Any] = {}
 
     def __enter__(self) -> StopRequest:
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handle)
+            for sig in self.SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handle)
         return self
 
     def _handle(self, signum: int, frame: Any) -> None:
@@ -121,8 +128,9 @@ class StopRequest:
         self.requested = True
 
     def __exit__(self, *exc: object) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
 
 
 class Trainer:

@@ -257,3 +257,72 @@ def test_ray_backend_gives_the_same_results(tmp_path):
         assert (Path(a.run_dir) / "metrics.csv").read_text() == (
             Path(b.run_dir) / "metrics.csv"
         ).read_text()
+
+
+# A learner configuration that trains in seconds (and would go on for hours).
+ENDLESS = (
+    "env.max_steps=20",
+    "num_envs=2",
+    "rollout_steps=2",
+    "learning_starts=2",
+    "batch_size=4",
+    "chunk_len=5",
+    "burn_in=2",
+    "obs_channels=[4]",
+    "obs_hidden=16",
+    "rnn_hidden=16",
+    "head_hidden=16",
+    "state_channels=[4]",
+    "state_embed=16",
+    "mixing_embed=8",
+    "hypernet_hidden=16",
+    "eval_every=50",
+    "eval_episodes=1",
+    "eval_batch=1",
+    "checkpoint_every=10",
+    "buffer_size=50",
+    "total_steps=1000000",
+)
+
+
+def _processes_mentioning(text):
+    found = []
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            if text in cmdline:
+                found.append(cmdline)
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc to find left-over runs")
+def test_sigterm_stops_every_run_with_a_checkpoint_and_leaves_nothing_running(tmp_path):
+    import signal
+    import time
+
+    cmd = [sys.executable, "-m", "agvmarl.cli", "sweep", "--out", str(tmp_path)]
+    cmd += ["--algos", "qmix", "--layouts", "small", "--seeds", "2", "--workers", "2"]
+    for text in ENDLESS:
+        cmd += ["--set", text]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    runs = [tmp_path / "runs" / "small" / "qmix" / f"seed{k}" for k in range(2)]
+    try:
+        deadline = time.time() + 180
+        while time.time() < deadline and proc.poll() is None:
+            if all((r / "checkpoints" / "last.pt").exists() for r in runs):
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.stdout.read()
+        proc.send_signal(signal.SIGTERM)
+        output, _ = proc.communicate(timeout=180)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, output
+    for run in runs:
+        status = json.loads((run / "status.json").read_text())
+        assert status["state"] == "interrupted", (run, status)
+        assert status["training_step"] > 0
+    assert _processes_mentioning(str(tmp_path)) == []

@@ -137,7 +137,8 @@ def test_resume_gives_the_same_results_as_an_uninterrupted_run(tmp_path: Path) -
         assert torch.equal(a, b)
 
 
-def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tmp_path: Path, signame: str) -> None:
     import json
     import signal
     import subprocess
@@ -170,7 +171,7 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tmp_path: Path) -> None:
             if (out / "checkpoints" / "last.pt").exists():
                 break
             time.sleep(0.2)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(getattr(signal, signame))  # Ctrl-C, or kill / a scheduler
         stdout, _ = proc.communicate(timeout=120)
     finally:
         proc.kill()
