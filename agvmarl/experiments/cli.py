@@ -167,6 +167,7 @@ def _run_grid(
         sweep.check_algos(algos)
         if any(not a.startswith("planner:") for a in algos):
             sweep.check_preset(preset)
+        sweep.check_overrides(algos, layouts, preset, args.overrides)
     specs = sweep.build_grid(
         algos, layouts, seeds, out, preset, args.overrides, threads=_threads(args.workers)
     )

@@ -188,6 +188,38 @@ def check_algos(algos: Sequence[str]) -> None:
             raise ConfigError(f"unknown algo {algo!r}; known: {', '.join(known)} or planner:NAME")
 
 
+def check_overrides(
+    algos: Sequence[str], layouts: Sequence[str], preset: str | None, overrides: Sequence[str]
+) -> None:
+    """ConfigError naming a ``--set`` key or value that a run of the grid would reject.
+
+    Checked once per algorithm before anything starts, so a typo fails the sweep at once
+    instead of every run one after the other.
+    """
+    pairs = [parse_override(text) for text in overrides]
+    learner_algos_here = [a for a in algos if not a.startswith("planner:")]
+    if learner_algos_here and importlib.util.find_spec("agvmarl.learn") is not None:
+        from agvmarl.learn.config import resolve_config
+        from agvmarl.learn.envs import env_factory
+
+        for algo in learner_algos_here:
+            try:
+                cfg = resolve_config(algo=algo, preset=preset, overrides=dict(pairs))
+                for layout in layouts:  # env.* options are checked by the warehouse
+                    env_factory(layout, cfg.env)
+            except ConfigError as exc:
+                raise ConfigError(f"--set for {algo}: {exc}") from None
+    if any(a.startswith("planner:") for a in algos):
+        from agvmarl.config import from_mapping, nest
+        from agvmarl.sim.config import WarehouseConfig
+
+        warehouse = [(k[len("env.") :], v) for k, v in pairs if k.startswith("env.")]
+        try:
+            from_mapping(WarehouseConfig, nest(warehouse))
+        except ConfigError as exc:
+            raise ConfigError(f"--set for the planners: {exc}") from None
+
+
 def algo_dirname(algo: str) -> str:
     """Folder name of an algorithm: ``planner:pibt`` → ``planner-pibt`` (no colons in paths)."""
     return algo.replace(":", "-")

@@ -326,3 +326,24 @@ def test_sigterm_stops_every_run_with_a_checkpoint_and_leaves_nothing_running(tm
         assert status["state"] == "interrupted", (run, status)
         assert status["training_step"] > 0
     assert _processes_mentioning(str(tmp_path)) == []
+
+
+def test_bad_set_keys_fail_before_any_run_starts(tmp_path):
+    algos = ["qmix", "planner:pibt"]
+    sweep.check_overrides(algos, ["small"], "paper", ["lr=0.001", "env.pick_steps=3"])
+    with pytest.raises(ConfigError, match="--set for qmix: unknown config key lrr"):
+        sweep.check_overrides(algos, ["small"], None, ["lrr=0.1"])
+    with pytest.raises(ConfigError, match="lr: expected a number"):
+        sweep.check_overrides(algos, ["small"], None, ["lr=abc"])
+    with pytest.raises(ConfigError, match="unknown config key env.pick_step"):
+        sweep.check_overrides(algos, ["small"], None, ["env.pick_step=3"])
+    with pytest.raises(ConfigError, match="--set for the planners: unknown config key pick_s"):
+        sweep.check_overrides(["planner:pibt"], ["small"], None, ["env.pick_s=3"])
+    proc = subprocess.run(
+        [sys.executable, "-m", "agvmarl.cli", "sweep", "--out", str(tmp_path)]
+        + ["--algos", "iql", "--layouts", "small", "--seeds", "1", "--set", "lrr=1"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2 and "unknown config key lrr" in proc.stderr
+    assert not (tmp_path / "runs").exists()
