@@ -24,12 +24,12 @@ from typing import Any
 import yaml
 
 from agvmarl.cli import add_overrides_argument
-from agvmarl.config import from_mapping, nest, parse_override, to_mapping
+from agvmarl.config import parse_override, to_mapping
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.planners import make_planner, planner_names
 from agvmarl.planners.bound import throughput_bound
 from agvmarl.policy import METRIC_COLUMNS, run_episodes
-from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.config import WarehouseConfig, warehouse_config_from_overrides
 from agvmarl.sim.layout import load_layout
 
 
@@ -70,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _warehouse_config(overrides: list[str]) -> WarehouseConfig:
-    return from_mapping(WarehouseConfig, nest(parse_override(o) for o in overrides))
+    return warehouse_config_from_overrides(overrides)
 
 
 def _planner_options(options: list[str]) -> dict[str, Any]:

@@ -6,9 +6,8 @@ import argparse
 import json
 
 from agvmarl.cli import add_overrides_argument
-from agvmarl.config import from_mapping, nest, parse_override
 from agvmarl.policy import RandomPolicy, run_episodes
-from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.config import warehouse_config_from_overrides
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = from_mapping(WarehouseConfig, nest(parse_override(o) for o in args.overrides))
+    config = warehouse_config_from_overrides(args.overrides)
     results = run_episodes(RandomPolicy(args.seed), args.layout, args.episodes, args.seed, config)
     if args.json:
         print(json.dumps({"episodes": results.episodes, "mean": results.mean()}, indent=2))

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Literal
 
+from agvmarl.config import from_mapping, nest, parse_override
 from agvmarl.errors import ConfigError
 
 
@@ -64,3 +66,17 @@ class WarehouseConfig:
 
     def __post_init__(self) -> None:
         self.validate()
+
+
+def warehouse_config_from_overrides(texts: Iterable[str]) -> WarehouseConfig:
+    """A :class:`WarehouseConfig` from ``--set KEY=VALUE`` texts.
+
+    Keys may be written bare (``pick_steps=5``) or as the learners spell them
+    (``env.pick_steps=5``), so one ``--set`` works for ``simulate``, ``baseline`` and
+    ``train`` alike. Unknown keys and bad values raise :class:`ConfigError`.
+    """
+    pairs = []
+    for text in texts:
+        key, value = parse_override(text)
+        pairs.append((key[len("env.") :] if key.startswith("env.") else key, value))
+    return from_mapping(WarehouseConfig, nest(pairs))

@@ -161,3 +161,15 @@ def test_step_rejects_malformed_actions() -> None:
             core.step(bad)
     with pytest.raises(ValueError):
         core.step([[0] * n] * 2, order=[[0] * n] * 2)  # not a permutation
+
+
+def test_set_options_may_be_written_bare_or_as_the_learners_spell_them():
+    from agvmarl.sim.config import WarehouseConfig, warehouse_config_from_overrides
+
+    bare = warehouse_config_from_overrides(["pick_steps=5", "idle=return"])
+    learner = warehouse_config_from_overrides(["env.pick_steps=5", "env.idle=return"])
+    assert bare == learner == WarehouseConfig(pick_steps=5, idle="return")
+    with pytest.raises(ConfigError, match="unknown config key max_step"):
+        warehouse_config_from_overrides(["env.max_step=20"])
+    with pytest.raises(ConfigError, match="pick_steps"):
+        warehouse_config_from_overrides(["pick_steps=many"])
