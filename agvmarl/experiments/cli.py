@@ -1,4 +1,5 @@
-"""Subcommands of the experiment layer: sweep, reproduce, plot, heatmap, watch, report."""
+"""Subcommands of the experiment layer: sweep, reproduce, plot, heatmap, watch, collect,
+report."""
 
 from __future__ import annotations
 
@@ -85,6 +86,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--every", type=int, default=1, help="GIF: keep every N-th step")
     p.add_argument("--cell", type=int, default=24, help="GIF: pixels per cell")
     p.set_defaults(func=cmd_watch)
+
+    p = sub.add_parser(
+        "collect",
+        help="copy the small files of finished runs into a results folder (e.g. docs/results)",
+        description="Copy config.yaml, metrics.csv and status.json (no checkpoints) of every "
+        "finished run under SOURCE into DEST/runs/<layout>/<algo>/seed<k>/, so a grid can be "
+        "completed over several sittings and its figures rebuilt from DEST alone.",
+    )
+    p.add_argument("source", help="results directory with run directories below it")
+    p.add_argument("dest", help="results directory to copy into")
+    p.add_argument("--unfinished", action="store_true", help="copy unfinished runs too")
+    p.add_argument("--force", action="store_true", help="replace runs that differ in DEST")
+    p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser("report", help="HTML and Markdown report of a results directory")
     p.add_argument("results", help="results directory")
@@ -358,6 +372,20 @@ def cmd_watch(args: argparse.Namespace) -> int:
     if args.html:
         print(f"wrote {replay.write_html(rec, args.html)}")
     return 0
+
+
+def cmd_collect(args: argparse.Namespace) -> int:
+    from agvmarl.experiments.runs import collect_runs
+
+    results = collect_runs(args.source, args.dest, args.unfinished, args.force)
+    counts: dict[str, int] = {}
+    for run, action in results:
+        counts[action] = counts.get(action, 0) + 1
+        if action in ("copied", "differs"):
+            name = f"{run.layout}/{run.algo}/seed{run.seed}"
+            print(f"{action:8s} {name}" + (" (kept; --force replaces it)" * (action == "differs")))
+    print(", ".join(f"{n} {a}" for a, n in sorted(counts.items())) + f" -> {args.dest}")
+    return 1 if counts.get("differs") else 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:

@@ -266,3 +266,50 @@ def warehouse_config(config: Mapping[str, Any]) -> WarehouseConfig:
         return from_mapping(WarehouseConfig, data)
     except ConfigError as exc:
         raise ConfigError(f"warehouse options of the run: {exc}") from exc
+
+
+# What of a run directory is kept in a repository: small text files, no checkpoints.
+KEPT_FILES = ("config.yaml", "metrics.csv", "status.json")
+
+
+def collect_runs(
+    source: str | Path, dest: str | Path, include_unfinished: bool = False, force: bool = False
+) -> list[tuple[Run, str]]:
+    """Copy the small files (:data:`KEPT_FILES`) of each run under ``source`` into
+    ``dest/runs/<layout>/<algo>/seed<k>/``, so figures can be rebuilt from ``dest`` alone.
+
+    Only finished runs are copied unless ``include_unfinished``. A run already in ``dest``
+    with other contents is left alone unless ``force``. Returns ``(run, action)`` pairs,
+    action one of ``copied``, ``same``, ``unfinished``, ``differs``.
+    """
+    import shutil
+
+    dest = Path(dest)
+    out: list[tuple[Run, str]] = []
+    for run in find_runs(source):
+        if run.status.get("state") != "finished" and not include_unfinished:
+            out.append((run, "unfinished"))
+            continue
+        if run.seed is None:
+            raise AgvmarlError(f"{run.path}: no seed in config.yaml; cannot place it")
+        target = dest / "runs" / run.layout / run.algo.replace(":", "-") / f"seed{run.seed}"
+        if target.resolve() == run.path.resolve():
+            out.append((run, "same"))
+            continue
+        present = [name for name in KEPT_FILES if (run.path / name).is_file()]
+        same = all(
+            (target / name).is_file()
+            and (target / name).read_bytes() == (run.path / name).read_bytes()
+            for name in present
+        )
+        if same:
+            out.append((run, "same"))
+            continue
+        if (target / "metrics.csv").is_file() and not force:
+            out.append((run, "differs"))
+            continue
+        target.mkdir(parents=True, exist_ok=True)
+        for name in present:
+            shutil.copyfile(run.path / name, target / name)
+        out.append((run, "copied"))
+    return out

@@ -79,3 +79,35 @@ def test_warehouse_config_of_a_run():
     with pytest.raises(ConfigError, match="warehouse options"):
         warehouse_config({"env": {"max_steps": 0}})
     assert math.isfinite(warehouse_config({"env": {}}).max_steps)
+
+
+def test_collect_copies_small_files_of_finished_runs_only(tmp_path):
+    from agvmarl.experiments.runs import KEPT_FILES, collect_runs
+
+    rows = [{"training_step": 0, "deliveries": 1.0}, {"training_step": 10, "deliveries": 5.0}]
+    src = tmp_path / "src"
+    done = write_run(src / "a", {"algo": "qmix", "layout": "small", "seed": 3}, rows)
+    (done / "checkpoints").mkdir()
+    (done / "checkpoints" / "last.pt").write_bytes(b"big")
+    write_run(src / "b", {"algo": "iql", "layout": "small", "seed": 0}, rows, state="running")
+    write_run(src / "c", {"planner": "pibt", "layout": "large", "seed": 1}, rows)
+    dest = tmp_path / "dest"
+    actions = {f"{r.algo}/{r.seed}": a for r, a in collect_runs(src, dest)}
+    assert actions == {"qmix/3": "copied", "iql/0": "unfinished", "planner:pibt/1": "copied"}
+    target = dest / "runs" / "small" / "qmix" / "seed3"
+    assert sorted(p.name for p in target.iterdir()) == sorted(KEPT_FILES)
+    assert (dest / "runs" / "large" / "planner-pibt" / "seed1" / "metrics.csv").is_file()
+    assert sorted(r.algo for r in find_runs(dest)) == ["planner:pibt", "qmix"]
+    # Again: nothing to do. A changed source run is kept out unless forced.
+    assert {a for _, a in collect_runs(src, dest)} == {"same", "unfinished"}
+    write_run(src / "a", {"algo": "qmix", "layout": "small", "seed": 3}, rows[:1])
+    assert ("qmix", "differs") in {(r.algo, a) for r, a in collect_runs(src, dest)}
+    assert len(read_run(target).metrics["training_step"]) == 2
+    collect_runs(src, dest, force=True)
+    assert len(read_run(target).metrics["training_step"]) == 1
+    proc = subprocess.run(
+        [sys.executable, "-m", "agvmarl.cli", "collect", str(src), str(dest), "--unfinished"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0 and "copied   small/iql/seed0" in proc.stdout, proc.stdout
