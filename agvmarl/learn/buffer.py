@@ -10,7 +10,9 @@ Storage, per field and per block of ``block`` steps:
 * floats go through a *palette*: while a field has at most 256 distinct values (our
   observations have ~40: 0/1 and distances k/(rows+cols-2)), each value is stored as a
   uint8 code, exactly. A field that outgrows its palette falls back to float16 with
-  ``float_bits`` mantissa bits kept (the visit-count state; relative error < 2^-bits);
+  ``float_bits`` mantissa bits kept (the visit-count state; relative error < 2^-bits),
+  except rewards, which the TD targets need exactly, and blocks beyond float16's range:
+  those are stored as float32;
 * masks and flags are bit-packed, actions uint8;
 * each block is zlib-compressed (``compression`` level; 0 stores it raw).
 
@@ -29,6 +31,8 @@ import numpy as np
 
 PALETTE_SIZE = 256
 _FLOAT_FIELDS = ("obs", "state", "reward", "global_reward")
+_EXACT_FIELDS = ("reward", "global_reward")  # never rounded: they enter the TD targets
+_FLOAT16_MAX = 65504.0
 _FIELDS = ("obs", "state", "mask", "action", "reward", "global_reward", "terminated")
 
 
@@ -88,9 +92,11 @@ def _time_axis(ndim: int) -> int:
 
 
 class _FloatCodec:
-    """Palette of up to 256 exact values; float16 (``bits`` mantissa bits) once outgrown."""
+    """Palette of up to 256 exact values; once outgrown, float16 (``bits`` mantissa bits),
+    or float32 when ``exact`` (or when a block exceeds float16's range)."""
 
-    def __init__(self, bits: int) -> None:
+    def __init__(self, bits: int, exact: bool = False) -> None:
+        self.exact = exact
         self.values = np.zeros(0, dtype=np.float32)  # sorted
         self._by_code = np.zeros(0, dtype=np.float32)  # value of each code
         self._order = np.zeros(0, dtype=np.int64)  # code of each sorted position
@@ -114,6 +120,9 @@ class _FloatCodec:
                 moved = np.moveaxis(codes.reshape(x.shape), 0, _time_axis(x.ndim))
                 return 1, np.ascontiguousarray(moved).tobytes()
             self.overflow = True
+        finite = flat[np.isfinite(flat)]
+        if self.exact or (finite.size and np.abs(finite).max() > _FLOAT16_MAX):
+            return 3, flat.tobytes()  # kind 3: float32 as it is
         h = flat.astype(np.float16).view(np.uint16).reshape(x.shape[0], -1)
         drop = 10 - self.bits
         if drop:
@@ -133,6 +142,8 @@ class _FloatCodec:
             codes = np.frombuffer(raw, dtype=np.uint8).reshape(moved)
             rows = np.take(self._by_code, codes[(slice(None),) * t + (slice(a, b),)])
             return np.moveaxis(rows, t, 0)
+        if kind == 3:
+            return np.frombuffer(raw, dtype=np.float32).reshape(shape)[a:b].copy()
         n = int(np.prod(shape))
         u8 = np.frombuffer(raw, dtype=np.uint8)
         d = ((u8[:n].astype(np.uint16) << 8) | u8[n:]).reshape(shape[0], -1)
@@ -201,7 +212,7 @@ class EpisodeBuffer:
         self.n_agents, self.n_actions = n_agents, n_actions
         self.obs_shape, self.state_shape = tuple(obs_shape), tuple(state_shape)
         self.block, self.compression = block, compression
-        self.codecs = {f: _FloatCodec(float_bits) for f in _FLOAT_FIELDS}
+        self.codecs = {f: _FloatCodec(float_bits, f in _EXACT_FIELDS) for f in _FLOAT_FIELDS}
         self.episodes: list[dict[str, Any]] = []  # ring storage
         self.start = 0  # index of the oldest episode in ``episodes`` once full
         self.added = 0  # episodes ever added

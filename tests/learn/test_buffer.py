@@ -61,6 +61,26 @@ def test_palette_overflow_falls_back_to_float16() -> None:
     np.testing.assert_allclose(buf.episode(0)["obs"], ep.obs[0], rtol=2**-10)
 
 
+def test_rewards_stay_exact_and_huge_values_stay_finite_after_overflow() -> None:
+    # A PettingZoo env with continuous rewards outgrows the palette at once; the TD
+    # targets need the rewards exactly, and float16 would turn |x| > 65504 into inf.
+    ep = collect(max_steps=40, num_envs=1)  # 40 x 8 rewards: more than 256 values
+    rng = np.random.default_rng(1)
+    ep.reward = rng.normal(0, 3, ep.reward.shape).astype(np.float32)
+    ep.global_reward = ep.reward.sum(-1)
+    ep.obs = ep.obs + 1e5 * rng.random(ep.obs.shape, dtype=np.float32)
+    buf = make_buffer(ep, block=4)
+    buf.add(ep)
+    assert buf.codecs["reward"].overflow and buf.codecs["obs"].overflow
+    back = buf.episode(0)
+    np.testing.assert_array_equal(back["reward"][:40], ep.reward[0, :40])
+    np.testing.assert_array_equal(back["global_reward"][:40], ep.global_reward[0, :40])
+    assert np.isfinite(back["obs"]).all()
+    np.testing.assert_array_equal(back["obs"], ep.obs[0])
+    chunk = buf.sample(2, 5, 2, np.random.default_rng(0))
+    assert np.isin(chunk.reward[chunk.valid], ep.reward[0]).all()
+
+
 def test_chunks_match_the_episode() -> None:
     ep = collect(max_steps=23, num_envs=2)
     buf = make_buffer(ep, block=5)
