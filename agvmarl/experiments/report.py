@@ -9,10 +9,6 @@ from __future__ import annotations
 
 import base64
 import html
-import importlib.metadata
-import platform
-import subprocess
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,60 +18,7 @@ import yaml
 
 from agvmarl.experiments.plots import plot_results
 from agvmarl.experiments.runs import Run, find_runs, group_runs
-
-_VERSIONED = (
-    "agvmarl",
-    "numpy",
-    "torch",
-    "gymnasium",
-    "pettingzoo",
-    "matplotlib",
-    "pillow",
-    "pyyaml",
-    "ray",
-    "tensorboard",
-)
-
-
-def software_versions() -> dict[str, str]:
-    """Python, the platform, the git commit and the installed versions of the packages used.
-
-    Read from package metadata, so nothing heavy (torch) is imported.
-    """
-    out = {"python": sys.version.split()[0], "platform": platform.platform()}
-    for name in _VERSIONED:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            continue
-    commit = _git_commit()
-    if commit:
-        out["git commit"] = commit
-    return out
-
-
-def _git_commit() -> str | None:
-    here = Path(__file__).resolve().parent
-    try:
-        proc = subprocess.run(
-            ["git", "-C", str(here), "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=False,
-        )
-        dirty = subprocess.run(
-            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=False,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if proc.returncode != 0:
-        return None
-    return proc.stdout.strip() + (" (modified)" if dirty.stdout.strip() else "")
+from agvmarl.provenance import software_versions
 
 
 def _config_summary(group: Sequence[Run]) -> tuple[dict[str, Any], dict[str, list[Any]]]:

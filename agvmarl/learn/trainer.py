@@ -45,6 +45,7 @@ from agvmarl.learn.config import TrainConfig, config_to_yaml
 from agvmarl.learn.envs import EnvSpec
 from agvmarl.learn.learner import Learner
 from agvmarl.learn.rollout import Collector, eval_seeds, greedy_episodes
+from agvmarl.provenance import software_versions
 
 # Column order of metrics.csv: these first (when present), then any others sorted.
 METRIC_ORDER = (
@@ -263,6 +264,7 @@ class Trainer:
             "replay_bytes_per_episode": round(self.buffer.nbytes / max(len(self.buffer), 1)),
             "exact_resume": self.exact_resume,
             "last_eval": self.last_eval,
+            "software": software_versions(),  # of the process that wrote this file last
         }
         tmp = self.out / "status.json.tmp"
         tmp.write_text(json.dumps(status, indent=2))

@@ -29,6 +29,7 @@ from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.planners import make_planner, planner_names
 from agvmarl.planners.bound import throughput_bound
 from agvmarl.policy import METRIC_COLUMNS, run_episodes
+from agvmarl.provenance import software_versions
 from agvmarl.sim.config import WarehouseConfig, warehouse_config_from_overrides
 from agvmarl.sim.layout import load_layout
 
@@ -165,6 +166,7 @@ def _write_run_dir(
             "planner": args.planner,
             "episodes": int(args.episodes),
             "wall_time_s": round(wall, 3),
+            "software": software_versions(),
         }
         (out / "status.json").write_text(json.dumps(status, indent=2) + "\n")
     except OSError as exc:

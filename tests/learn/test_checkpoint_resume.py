@@ -35,6 +35,7 @@ def test_run_directory_contents(tmp_path: Path) -> None:
     status = trainer(tmp_path / "r").run()
     r = tmp_path / "r"
     assert status["state"] == "finished" and status["training_step"] == TINY["total_steps"]
+    assert {"python", "agvmarl", "torch", "numpy"} <= set(status["software"])
     for name in (
         "config.yaml",
         "metrics.csv",
