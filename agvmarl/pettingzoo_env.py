@@ -47,20 +47,12 @@ from pettingzoo.utils import wrappers
 
 from agvmarl.errors import ConfigError
 from agvmarl.sim.config import WarehouseConfig
-from agvmarl.sim.core import N_ACTIONS, STOP, WarehouseBatch
+from agvmarl.sim.core import N_ACTIONS, SCALAR_METRICS, STOP, WarehouseBatch
 from agvmarl.sim.layout import Layout
 
 RENDER_MODES = ("rgb_array", "ansi")
 _OPTION_NAMES = tuple(f.name for f in dataclasses.fields(WarehouseConfig))
-_METRIC_KEYS = (
-    "episode_reward",
-    "deliveries",
-    "avg_path_length",
-    "path_optimality",
-    "idle_fraction",
-    "overridden_actions",
-    "collisions",
-)
+_METRIC_KEYS = SCALAR_METRICS  # SPEC §7, reported in infos at episode end
 
 
 class _WarehouseMixin:
