@@ -329,7 +329,7 @@ def _command_argv(spec: RunSpec) -> list[str]:
         put("algo", spec.algo, ["--algo"])
     put("layout", spec.layout, ["--layout"])
     put("seed", spec.seed, ["--seed"])
-    if spec.preset:
+    if spec.preset and not spec.is_planner:  # run presets are the learners' (budgets)
         put("preset", spec.preset, ["--preset"])
     for text in _overrides_for(spec):
         if "--set" not in options:

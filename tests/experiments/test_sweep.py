@@ -155,7 +155,13 @@ def test_baseline_command_gets_only_warehouse_options(monkeypatch, tmp_path):
     p.add_argument("--set", action="append")
     monkeypatch.setattr(sweep, "_subcommand", lambda name: p)
     spec = sweep.RunSpec(
-        "planner:pibt", "large", 2, str(tmp_path), None, ("lr=0.1", "env.max_steps=50"), resume=True
+        "planner:pibt",
+        "large",
+        2,
+        str(tmp_path),
+        "paper",  # as in `reproduce`: the learners' run preset means nothing to planners
+        ("lr=0.1", "env.max_steps=50"),
+        resume=True,
     )
     assert sweep._command_argv(spec) == [
         "baseline",
@@ -347,3 +353,18 @@ def test_bad_set_keys_fail_before_any_run_starts(tmp_path):
     )
     assert proc.returncode == 2 and "unknown config key lrr" in proc.stderr
     assert not (tmp_path / "runs").exists()
+
+
+def test_planner_runs_in_a_learner_grid_really_run(tmp_path):
+    # What `reproduce` does: one grid with a run preset, learner --set keys and planners.
+    proc = subprocess.run(
+        [sys.executable, "-m", "agvmarl.cli", "sweep", "--out", str(tmp_path)]
+        + ["--algos", "planner:pibt", "--layouts", "small", "--seeds", "1", "--preset"]
+        + ["paper", "--set", "env.max_steps=20", "--set", "lr=0.001"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    (run,) = find_runs(tmp_path)
+    assert run.algo == "planner:pibt" and run.status["state"] == "finished"
+    assert run.config["env"]["max_steps"] == 20
