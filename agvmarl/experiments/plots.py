@@ -22,6 +22,7 @@ import numpy as np
 from agvmarl.experiments.runs import (
     HIGHER_IS_BETTER,
     METRIC_LABELS,
+    METRIC_RANGE,
     PAPER_METRICS,
     Run,
     algo_order,
@@ -277,6 +278,23 @@ STYLE = {
 }
 
 
+def band(curve: Curve, metric: str) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper edge of a curve's confidence band, within the metric's range.
+
+    With few seeds the t-interval can leave that range (negative deliveries); the band is
+    drawn within it, while the tables keep the interval as computed. A NaN half width
+    (one run) gives the mean itself.
+    """
+    half = np.nan_to_num(curve.half_width)
+    lower, upper = curve.mean - half, curve.mean + half
+    lo_lim, hi_lim = METRIC_RANGE.get(metric, (None, None))
+    if lo_lim is not None:
+        lower, upper = np.maximum(lower, lo_lim), np.maximum(upper, lo_lim)
+    if hi_lim is not None:
+        lower, upper = np.minimum(lower, hi_lim), np.minimum(upper, hi_lim)
+    return lower, upper
+
+
 def _draw_panel(
     ax: Any,
     by_algo: Mapping[str, list[Run]],
@@ -299,25 +317,11 @@ def _draw_panel(
         colour = colours[algo]
         n_max = int(curve.n.max())
         ax.plot(curve.steps, curve.mean, color=colour, label=f"{algo} (n={n_max})", zorder=3)
-        ax.fill_between(
-            curve.steps,
-            curve.mean - curve.half_width,
-            curve.mean + curve.half_width,
-            color=colour,
-            alpha=0.2,
-            linewidth=0,
-            zorder=2,
-        )
+        lower, upper = band(curve, metric)
+        ax.fill_between(curve.steps, lower, upper, color=colour, alpha=0.2, linewidth=0, zorder=2)
         xmax = max(xmax, float(curve.steps[-1]))
         late = curve.steps >= 0.1 * curve.steps[-1]
-        band_vals.append(
-            np.concatenate(
-                [
-                    (curve.mean - np.nan_to_num(curve.half_width))[late],
-                    (curve.mean + np.nan_to_num(curve.half_width))[late],
-                ]
-            )
-        )
+        band_vals.append(np.concatenate([lower[late], upper[late]]))
     for i, (algo, group) in enumerate(planners.items()):
         vals = [final_values(r, metric) for r in group]
         vals = [v for v in vals if math.isfinite(v)]

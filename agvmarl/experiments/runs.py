@@ -34,6 +34,16 @@ METRIC_LABELS = {
     "overridden_actions": "overridden actions",
     "collisions": "collisions",
 }
+# Values a metric can take (None: unbounded); confidence bands are drawn within them.
+METRIC_RANGE: dict[str, tuple[float | None, float | None]] = {
+    "episode_reward": (None, None),
+    "deliveries": (0.0, None),
+    "avg_path_length": (0.0, None),
+    "path_optimality": (0.0, None),
+    "idle_fraction": (0.0, 1.0),
+    "overridden_actions": (0.0, None),
+    "collisions": (0.0, None),
+}
 # Whether a larger value is better (for tables); path length is a cost.
 HIGHER_IS_BETTER = {
     "episode_reward": True,

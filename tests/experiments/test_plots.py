@@ -106,3 +106,16 @@ def test_reference_lines_for_planners_and_the_bound(results_dir, monkeypatch):
     ]
     assert ax.get_lines()[-1].get_ydata()[0] == 77.0
     plt.close(fig)
+
+
+def test_bands_stay_within_the_metric_range():
+    curve = plots.Curve(
+        np.array([0.0, 10.0]), np.array([2.0, 0.5]), np.array([5.0, np.nan]), np.array([2, 1])
+    )
+    lower, upper = plots.band(curve, "deliveries")  # never negative
+    np.testing.assert_array_equal(lower, [0.0, 0.5])
+    np.testing.assert_array_equal(upper, [7.0, 0.5])  # one run: no band
+    lower, upper = plots.band(curve, "idle_fraction")  # a fraction
+    np.testing.assert_array_equal(upper, [1.0, 0.5])
+    lower, _ = plots.band(curve, "episode_reward")  # unbounded
+    np.testing.assert_array_equal(lower, [-3.0, 0.5])
