@@ -83,3 +83,10 @@ def test_learn_imports_the_simulator_only_in_the_factory() -> None:
         if "agvmarl.sim" in p.read_text() or "from agvmarl import sim" in p.read_text()
     )
     assert users == ["envs.py"]
+
+
+def test_metrics_csv_columns_follow_the_simulators_metric_list() -> None:
+    from agvmarl.learn.trainer import METRIC_ORDER
+    from agvmarl.sim.core import SCALAR_METRICS
+
+    assert METRIC_ORDER[: len(SCALAR_METRICS)] == SCALAR_METRICS
