@@ -46,11 +46,20 @@ from agvmarl.learn.envs import EnvSpec
 from agvmarl.learn.learner import Learner
 from agvmarl.learn.rollout import Collector, eval_seeds, greedy_episodes
 from agvmarl.provenance import software_versions
-from agvmarl.sim.core import SCALAR_METRICS
 
-# Column order of metrics.csv: these first (when present), then any others sorted.
-# (our warehouse's SPEC §7 metrics; another env's scalars follow in name order).
-METRIC_ORDER = (*SCALAR_METRICS, "episode_length")
+# Column order of metrics.csv: these first (when present), then any others sorted. The
+# warehouse's SPEC §7 metrics (the simulator's SCALAR_METRICS, spelled out so that the
+# learners do not import the simulator; tests/learn/test_envs.py keeps the two equal).
+METRIC_ORDER = (
+    "episode_reward",
+    "deliveries",
+    "avg_path_length",
+    "path_optimality",
+    "idle_fraction",
+    "overridden_actions",
+    "collisions",
+    "episode_length",
+)
 
 
 def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
