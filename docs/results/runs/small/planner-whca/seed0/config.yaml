@@ -1,0 +1,16 @@
+planner: whca
+planner_options: {}
+layout: small
+seed: 0
+episodes: 20
+env:
+  n_agents: null
+  station_capacity: null
+  pick_steps: 3
+  max_steps: 500
+  agent_order: random
+  idle: stay
+  distance: manhattan
+  state: visits
+  state_size: 20
+  view_size: 9
