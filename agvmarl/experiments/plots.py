@@ -320,7 +320,7 @@ def _draw_panel(
         lower, upper = band(curve, metric)
         ax.fill_between(curve.steps, lower, upper, color=colour, alpha=0.2, linewidth=0, zorder=2)
         xmax = max(xmax, float(curve.steps[-1]))
-        late = curve.steps >= 0.1 * curve.steps[-1]
+        late = curve.steps >= 0.25 * curve.steps[-1]  # the paper omits the front part
         band_vals.append(np.concatenate([lower[late], upper[late]]))
     for i, (algo, group) in enumerate(planners.items()):
         vals = [final_values(r, metric) for r in group]

@@ -546,6 +546,10 @@ def run_sweep(
         nonlocal count
         count += 1
         minutes = (time.monotonic() - start[spec.run_dir]) / 60
+        # A queued run's clock starts with the sweep: prefer the run's own wall time.
+        wall = read_status(spec.run_dir).get("wall_time_s")
+        if isinstance(wall, (int, float)):
+            minutes = float(wall) / 60
         if error is None:
             report.ran.append((spec, str(state)))
             say(f"[{count}/{total}] {spec.name}: {state} ({minutes:.1f} min)")
