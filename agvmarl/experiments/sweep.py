@@ -210,12 +210,10 @@ def check_overrides(
             except ConfigError as exc:
                 raise ConfigError(f"--set for {algo}: {exc}") from None
     if any(a.startswith("planner:") for a in algos):
-        from agvmarl.config import from_mapping, nest
-        from agvmarl.sim.config import WarehouseConfig
+        from agvmarl.sim.config import warehouse_config_from_overrides
 
-        warehouse = [(k[len("env.") :], v) for k, v in pairs if k.startswith("env.")]
-        try:
-            from_mapping(WarehouseConfig, nest(warehouse))
+        try:  # planners take the env.* keys only (see _overrides_for)
+            warehouse_config_from_overrides(t for t in overrides if t.strip().startswith("env."))
         except ConfigError as exc:
             raise ConfigError(f"--set for the planners: {exc}") from None
 
@@ -449,7 +447,9 @@ STOP_GRACE_S = 600.0
 
 def _stop_child(proc: subprocess.Popen[bytes]) -> None:
     """Ask a run to stop like Ctrl-C does (it checkpoints) and wait for it to exit."""
-    old = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old = {}
+    if threading.current_thread() is threading.main_thread():  # e.g. not in a Ray task thread
+        old = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
