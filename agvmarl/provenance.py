@@ -54,23 +54,18 @@ def _collect() -> dict[str, str]:
     return out
 
 
+def _git(here: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        ["git", "-C", str(here), *args], capture_output=True, text=True, timeout=10, check=False
+    )
+
+
 def _git_commit() -> str | None:
+    """Short commit of the checkout agvmarl runs from, ``(modified)`` with local changes."""
     here = Path(__file__).resolve().parent
     try:
-        proc = subprocess.run(
-            ["git", "-C", str(here), "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=False,
-        )
-        dirty = subprocess.run(
-            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=False,
-        )
+        proc = _git(here, "rev-parse", "--short", "HEAD")
+        dirty = _git(here, "status", "--porcelain", "--untracked-files=no")
     except (OSError, subprocess.SubprocessError):
         return None
     if proc.returncode != 0:
