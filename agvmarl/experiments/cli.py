@@ -63,6 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="evaluations averaged for a run's final performance (default 5)",
     )
     p.add_argument("--format", default="png,svg", help="figure formats (default png,svg)")
+    _reference_arg(p)
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("heatmap", help="cumulative visits of greedy episodes, runs side by side")
@@ -109,7 +110,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--smooth", type=int, default=1)
     p.add_argument("--final-window", type=int, default=5)
+    _reference_arg(p)
     p.set_defaults(func=cmd_report)
+
+
+def _reference_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--reference",
+        default=None,
+        help="algorithm the others are compared with in tables/compare.md "
+        "(default qmix-local, where present)",
+    )
+
+
+def _reference(args: argparse.Namespace) -> str:
+    """The comparison reference; one named on the command line must have runs."""
+    if args.reference is None:
+        return "qmix-local"
+    from agvmarl.experiments.runs import find_runs
+
+    algos = sorted({r.algo for r in find_runs(args.results)})
+    if args.reference not in algos:
+        raise ConfigError(
+            f"--reference {args.reference!r}: no runs of it under {args.results}; "
+            f"algorithms there: {', '.join(algos) or 'none'}"
+        )
+    return args.reference
 
 
 def _grid_args(p: argparse.ArgumentParser) -> None:
@@ -312,7 +338,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
     if args.smooth < 1 or args.final_window < 1:
         raise ConfigError("--smooth and --final-window must be >= 1")
     for path in plot_results(
-        args.results, args.out, formats=formats, smooth=args.smooth, final_window=args.final_window
+        args.results,
+        args.out,
+        formats=formats,
+        smooth=args.smooth,
+        final_window=args.final_window,
+        reference=_reference(args),
     ):
         print(f"wrote {path}")
     return 0
@@ -394,7 +425,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     out_html = Path(args.out) if args.out else None
     out_md = out_html.with_suffix(".md") if out_html else None
     html_path, md_path = write_report(
-        args.results, out_html, out_md, args.smooth, args.final_window
+        args.results, out_html, out_md, args.smooth, args.final_window, _reference(args)
     )
     print(f"wrote {html_path}\nwrote {md_path}")
     return 0

@@ -30,7 +30,7 @@ from agvmarl.experiments.runs import (
     group_runs,
     warehouse_config,
 )
-from agvmarl.experiments.stats import Summary, summarize, t_ppf
+from agvmarl.experiments.stats import Difference, Summary, summarize, t_ppf, welch_difference
 from agvmarl.policy import METRIC_COLUMNS
 
 # Okabe–Ito colours (colour-blind safe); the paper's algorithm gets the strongest one and
@@ -221,6 +221,127 @@ def write_table_csv(
     return path
 
 
+@dataclass
+class ComparisonRow:
+    """One algorithm against the reference algorithm on one layout, per metric."""
+
+    layout: str
+    algo: str
+    reference: str
+    diffs: dict[str, Difference]
+
+
+def comparison_table(
+    runs: Sequence[Run],
+    reference: str = "qmix-local",
+    metrics: Sequence[str] = PAPER_METRICS,
+    window: int = 5,
+    confidence: float = 0.95,
+) -> list[ComparisonRow]:
+    """Each algorithm's final performance minus the reference's, with Welch's t-interval.
+
+    Per layout that has ``reference`` runs, every other algorithm (planners included) is
+    compared on the per-run final values of :func:`final_values`; layouts without the
+    reference are left out.
+    """
+    rows = []
+    for layout, by_algo in group_runs(list(runs)).items():
+        base = by_algo.get(reference)
+        if not base:
+            continue
+        for algo, group in by_algo.items():
+            if algo == reference:
+                continue
+            diffs = {
+                m: welch_difference(
+                    [final_values(r, m, window) for r in group],
+                    [final_values(r, m, window) for r in base],
+                    confidence,
+                )
+                for m in metrics
+                if any(m in r.metrics for r in group) and any(m in r.metrics for r in base)
+            }
+            rows.append(ComparisonRow(layout, algo, reference, diffs))
+    return rows
+
+
+def _signed(value: float, digits: int = 2) -> str:
+    return (
+        _fmt(value, digits) if not math.isfinite(value) or value < 0 else "+" + _fmt(value, digits)
+    )
+
+
+def _p_text(p: float) -> str:
+    if not math.isfinite(p):
+        return "–"
+    return "< 0.001" if p < 0.001 else f"{p:.3f}"
+
+
+def comparison_markdown(
+    rows: Sequence[ComparisonRow], metrics: Sequence[str] = PAPER_METRICS, window: int = 5
+) -> str:
+    """The comparison table as Markdown: difference [95 % CI] and Welch p per metric."""
+    head = ["layout", "algorithm", "runs"]
+    for m in metrics:
+        head += [f"Δ {METRIC_LABELS.get(m, m)} [95 % CI]", "p"]
+    lines = [
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join(["---"] * 2 + ["--:"] * (len(head) - 2)) + "|",
+    ]
+    for r in rows:
+        some = next(iter(r.diffs.values()), None)
+        cells = [
+            r.layout,
+            f"{r.algo} − {r.reference}",
+            f"{some.n_a} vs {some.n_b}" if some else "–",
+        ]
+        for m in metrics:
+            d = r.diffs.get(m)
+            if d is None or not math.isfinite(d.diff):
+                cells += ["–", "–"]
+                continue
+            text = _signed(d.diff)
+            if math.isfinite(d.half_width):
+                text += f" [{_signed(d.low)}, {_signed(d.high)}]"
+            p = _p_text(d.p_value)
+            excludes_zero = math.isfinite(d.half_width) and (d.low > 0 or d.high < 0)
+            cells += [f"**{text}**" if excludes_zero else text, p]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(
+        f"Final performance of a run: mean of its last {window} evaluations (planners: all). "
+        "Δ: the algorithm's mean over runs minus the reference's, with Welch's 95 % "
+        "t-interval (unequal variances) and the two-sided p; bold where the interval "
+        "excludes 0. The p values are not corrected for the several comparisons per layout "
+        "and metric: with 5 seeds a lone p near 0.05 is weak evidence."
+    )
+    return "\n".join(lines) + "\n"
+
+
+def write_comparison_csv(
+    rows: Sequence[ComparisonRow], path: str | Path, metrics: Sequence[str] = PAPER_METRICS
+) -> Path:
+    """The comparison table as CSV: per metric the difference, CI half width, df, t and p."""
+    path = Path(path)
+    cols = ["layout", "algo", "reference", "n_algo", "n_reference"]
+    for m in metrics:
+        cols += [f"{m}_diff", f"{m}_ci95", f"{m}_df", f"{m}_t", f"{m}_p"]
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(cols)
+        for r in rows:
+            some = next(iter(r.diffs.values()), None)
+            line: list[Any] = [r.layout, r.algo, r.reference]
+            line += [some.n_a, some.n_b] if some else ["", ""]
+            for m in metrics:
+                d = r.diffs.get(m)
+                line += [d.diff, d.half_width, d.df, d.t, d.p_value] if d else [""] * 5
+            writer.writerow(
+                ["" if isinstance(v, float) and not math.isfinite(v) else v for v in line]
+            )
+    return path
+
+
 def colour_map(algos: Iterable[str]) -> dict[str, str]:
     """A fixed colour per learner algorithm; unknown names take spare colours in order."""
     out, spare = {}, iter(SPARE_COLOURS * 4)
@@ -391,11 +512,14 @@ def plot_results(
     confidence: float = 0.95,
     final_window: int = 5,
     tables_dir: str | Path | None = None,
+    reference: str = "qmix-local",
 ) -> list[Path]:
     """Curves per layout (and all layouts in one figure) plus the final-performance tables.
 
     Writes ``curves_<layout>.<fmt>`` and ``curves.<fmt>`` to ``out_dir`` (default
-    ``ROOT/figures``) and ``final.md``/``final.csv`` to ``tables_dir`` (``ROOT/tables``).
+    ``ROOT/figures``) and ``final.md``/``final.csv`` to ``tables_dir`` (``ROOT/tables``), with
+    ``compare.md``/``compare.csv`` (every algorithm against ``reference``) where a layout has
+    ``reference`` runs.
     Returns the files written.
     """
     import matplotlib
@@ -461,4 +585,13 @@ def plot_results(
     md.write_text(table_markdown(rows, metrics, final_window))
     written.append(md)
     written.append(write_table_csv(rows, tables_dir / "final.csv"))
+    comparisons = comparison_table(runs, reference, metrics, final_window, confidence)
+    if comparisons:
+        md = tables_dir / "compare.md"
+        md.write_text(comparison_markdown(comparisons, metrics, final_window))
+        written.append(md)
+        written.append(write_comparison_csv(comparisons, tables_dir / "compare.csv", metrics))
+    else:  # no stale comparison from an earlier call may outlive its reference
+        for name in ("compare.md", "compare.csv"):
+            (tables_dir / name).unlink(missing_ok=True)
     return written

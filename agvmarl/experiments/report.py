@@ -94,11 +94,12 @@ def write_report(
     out_md: str | Path | None = None,
     smooth: int = 1,
     final_window: int = 5,
+    reference: str = "qmix-local",
 ) -> tuple[Path, Path]:
     """Write the report of results directory ``root``; returns the HTML and Markdown paths."""
     root = Path(root)
     runs = find_runs(root)
-    plot_results(root, smooth=smooth, final_window=final_window)
+    plot_results(root, smooth=smooth, final_window=final_window, reference=reference)
     out_html = Path(out_html) if out_html else root / "report.html"
     out_md = Path(out_md) if out_md else root / "report.md"
     figures, tables = root / "figures", root / "tables"
@@ -169,6 +170,13 @@ def write_report(
         "(all metrics, with sd and n).</p>"
     )
     md += ["## Final performance", "", table_md, "All metrics: `tables/final.csv`.", ""]
+
+    compare = tables / "compare.md"
+    if compare.is_file():
+        compare_md = compare.read_text()
+        title = f"Against {reference}"
+        h.append(f"<h2>{html.escape(title)}</h2>" + _md_table_to_html(compare_md))
+        md += [f"## {title}", "", compare_md]
 
     heatmaps = sorted(figures.glob("heatmap*.png"))
     if heatmaps:

@@ -158,3 +158,50 @@ def summarize(samples: Iterable[float], confidence: float = 0.95) -> Summary:
     sd = float(x.std(ddof=1)) if x.size > 1 else math.nan
     median = float(np.median(x)) if x.size else math.nan
     return Summary(int(x.size), mean, sd, half, iqm(x), median)
+
+
+@dataclass(frozen=True)
+class Difference:
+    """Welch's comparison of two groups of runs: ``mean(a) - mean(b)`` and its t-interval."""
+
+    n_a: int
+    n_b: int
+    diff: float
+    half_width: float
+    df: float
+    t: float
+    p_value: float
+
+    @property
+    def low(self) -> float:
+        return self.diff - self.half_width
+
+    @property
+    def high(self) -> float:
+        return self.diff + self.half_width
+
+
+def welch_difference(
+    a: Iterable[float], b: Iterable[float], confidence: float = 0.95
+) -> Difference:
+    """Difference of the means of ``a`` and ``b`` with Welch's t-interval and two-sided p.
+
+    Unequal variances are allowed: the standard error is ``sqrt(s_a²/n_a + s_b²/n_b)`` and
+    the degrees of freedom follow Welch–Satterthwaite. Needs two finite samples in each group
+    (else the interval, t and p are NaN). Two constant groups give a zero standard error: the
+    interval is then a point, and p is 1 for equal means and 0 for different ones.
+    """
+    x, y = _clean(a), _clean(b)
+    n_a, n_b = int(x.size), int(y.size)
+    diff = float(x.mean() - y.mean()) if n_a and n_b else math.nan
+    if n_a < 2 or n_b < 2:
+        return Difference(n_a, n_b, diff, math.nan, math.nan, math.nan, math.nan)
+    va, vb = float(x.var(ddof=1)) / n_a, float(y.var(ddof=1)) / n_b
+    se = math.sqrt(va + vb)
+    if se == 0.0:
+        p = 1.0 if diff == 0.0 else 0.0
+        return Difference(n_a, n_b, diff, 0.0, math.inf, math.copysign(math.inf, diff), p)
+    df = (va + vb) ** 2 / (va**2 / (n_a - 1) + vb**2 / (n_b - 1))
+    t = diff / se
+    p = 2.0 * (1.0 - t_cdf(abs(t), df))
+    return Difference(n_a, n_b, diff, t_ppf(0.5 + confidence / 2.0, df) * se, df, t, p)

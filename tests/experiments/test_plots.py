@@ -25,6 +25,8 @@ def test_curves_and_tables_from_run_dirs(results_dir, tmp_path):
             "curves.svg",
             "final.md",
             "final.csv",
+            "compare.md",
+            "compare.csv",
         ]
     )
     with Image.open(tmp_path / "fig" / "curves.png") as im:
@@ -119,3 +121,44 @@ def test_bands_stay_within_the_metric_range():
     np.testing.assert_array_equal(upper, [1.0, 0.5])
     lower, _ = plots.band(curve, "episode_reward")  # unbounded
     np.testing.assert_array_equal(lower, [-3.0, 0.5])
+
+
+def test_comparison_with_the_reference_uses_welch_on_final_values(results_dir, tmp_path):
+    plots.plot_results(
+        results_dir, out_dir=tmp_path / "fig", tables_dir=tmp_path / "tab", formats=("png",)
+    )
+    with (tmp_path / "tab" / "compare.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    # Per layout every algorithm but the reference: vdn, iql and the planner.
+    assert sorted((r["layout"], r["algo"]) for r in rows) == sorted(
+        (layout, algo) for layout in ("small", "large") for algo in ("vdn", "iql", "planner:pibt")
+    )
+    assert {r["reference"] for r in rows} == {"qmix-local"}
+    by_algo = group_runs(find_runs(results_dir))["large"]
+    a = [r.metrics["deliveries"][-5:].mean() for r in by_algo["iql"]]
+    b = [r.metrics["deliveries"][-5:].mean() for r in by_algo["qmix-local"]]
+    va, vb = np.var(a, ddof=1) / 3, np.var(b, ddof=1) / 3
+    df = (va + vb) ** 2 / (va**2 / 2 + vb**2 / 2)
+    row = next(r for r in rows if r["layout"] == "large" and r["algo"] == "iql")
+    assert float(row["deliveries_diff"]) == pytest.approx(np.mean(a) - np.mean(b))
+    assert float(row["deliveries_df"]) == pytest.approx(df)
+    half = plots.t_ppf(0.975, df) * np.sqrt(va + vb)
+    assert float(row["deliveries_ci95"]) == pytest.approx(half)
+    assert (row["n_algo"], row["n_reference"]) == ("3", "3")
+    md = (tmp_path / "tab" / "compare.md").read_text()
+    assert "| large | iql − qmix-local | 3 vs 3 |" in md
+    diff = np.mean(a) - np.mean(b)
+    cell = f"{diff:+.2f} [{diff - half:+.2f}, {diff + half:+.2f}]"
+    excludes_zero = diff - half > 0 or diff + half < 0
+    assert (f"**{cell}**" if excludes_zero else f" {cell} |") in md
+
+
+def test_no_comparison_without_the_reference(results_dir, tmp_path):
+    tables = tmp_path / "tab"
+    tables.mkdir()
+    (tables / "compare.md").write_text("stale")
+    written = plots.plot_results(
+        results_dir, out_dir=tmp_path / "fig", tables_dir=tables, formats=("png",), reference="x"
+    )
+    assert not any(p.name.startswith("compare") for p in written)
+    assert not (tables / "compare.md").exists()

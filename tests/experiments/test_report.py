@@ -18,6 +18,8 @@ def test_report_has_figures_tables_configs_and_versions(results_dir, tmp_path):
     assert "![curves small](figures/curves_small.png)" in md
     assert "| small | qmix-local | 3 | 500 |" in md
     assert (root / "figures" / "curves_large.svg").is_file()
+    assert "<h2>Against qmix-local</h2>" in page and "iql − qmix-local" in page
+    assert "## Against qmix-local" in md
     versions = software_versions()
     assert versions["python"].count(".") == 2 and "agvmarl" in versions
 
@@ -40,3 +42,13 @@ def test_reproduce_quick_end_to_end(tmp_path, capsys):
         assert (out / name).is_file(), name
     assert "replays/small_qmix-local_seed0.html" in (out / "report.html").read_text()
     assert len(list((out / "runs" / "small").glob("*/seed1"))) == 7  # 4 learners, 3 planners
+
+
+def test_report_against_another_reference_and_an_absent_one(results_dir, tmp_path, capsys):
+    root = tmp_path / "res"
+    shutil.copytree(results_dir, root)
+    assert main(["report", str(root), "--reference", "iql"]) == 0
+    assert "qmix-local − iql" in (root / "report.md").read_text()
+    assert main(["plot", str(root), "--reference", "qmix", "--format", "png"]) == 2
+    err = capsys.readouterr().err
+    assert "--reference 'qmix': no runs of it" in err and "iql, planner:pibt" in err

@@ -3,7 +3,15 @@ import math
 import numpy as np
 import pytest
 
-from agvmarl.experiments.stats import betainc, iqm, mean_ci, summarize, t_cdf, t_ppf
+from agvmarl.experiments.stats import (
+    betainc,
+    iqm,
+    mean_ci,
+    summarize,
+    t_cdf,
+    t_ppf,
+    welch_difference,
+)
 
 
 @pytest.mark.parametrize(
@@ -73,3 +81,40 @@ def test_summary():
     assert (s.n, s.mean, s.median, s.iqm) == (5, 3.0, 3.0, 3.0)
     assert s.sd == pytest.approx(1.5811, abs=1e-4)
     assert (s.low, s.high) == pytest.approx((3 - 1.9632, 3 + 1.9632), abs=1e-4)
+
+
+def test_welch_difference_by_hand():
+    # Equal sizes and variances: se = sqrt(1/3 + 1/3), df = 2 (n - 1) = 4, t_{0.975,4} = 2.7764.
+    d = welch_difference([4, 5, 6], [1, 2, 3])
+    se = math.sqrt(2 / 3)
+    assert (d.n_a, d.n_b, d.diff, d.df) == (3, 3, 3.0, pytest.approx(4.0))
+    assert d.half_width == pytest.approx(2.7764451 * se, rel=1e-6)
+    assert d.t == pytest.approx(3 / se)  # 3.6742
+    # Two-sided p from the t distribution with 4 dof: 2 (1 - F(3.6742)) = 0.02131.
+    assert d.p_value == pytest.approx(0.021312, abs=1e-6)
+    assert (d.low, d.high) == pytest.approx((3 - 2.2670, 3 + 2.2670), abs=1e-4)
+    # Antisymmetric in its arguments.
+    r = welch_difference([1, 2, 3], [4, 5, 6])
+    assert (r.diff, r.t, r.p_value) == pytest.approx((-d.diff, -d.t, d.p_value))
+
+
+def test_welch_difference_unequal_variances():
+    a, b = [106.9, 108.1, 105.2], [107.1, 104.0, 109.5, 103.3]
+    va, vb = np.var(a, ddof=1) / 3, np.var(b, ddof=1) / 4
+    df = (va + vb) ** 2 / (va**2 / 2 + vb**2 / 3)  # Welch-Satterthwaite: 4.5999
+    d = welch_difference(a, b)
+    assert d.df == pytest.approx(df) and d.df == pytest.approx(4.59986, abs=1e-5)
+    assert d.diff == pytest.approx(np.mean(a) - np.mean(b))
+    assert d.half_width == pytest.approx(t_ppf(0.975, df) * math.sqrt(va + vb))
+    # Reference values of a Welch test on the same numbers (t = 0.45563, p = 0.66935).
+    assert (d.t, d.p_value) == pytest.approx((0.455633, 0.669348), abs=1e-6)
+
+
+def test_welch_difference_degenerate_groups():
+    one = welch_difference([1.0], [2.0, 3.0])
+    assert one.diff == -1.5 and math.isnan(one.half_width) and math.isnan(one.p_value)
+    assert math.isnan(welch_difference([], [1, 2]).diff)
+    same = welch_difference([2.0, 2.0], [2.0, 2.0, float("nan")])
+    assert (same.diff, same.half_width, same.p_value, same.n_b) == (0.0, 0.0, 1.0, 2)
+    apart = welch_difference([3.0, 3.0], [2.0, 2.0])
+    assert (apart.diff, apart.half_width, apart.p_value) == (1.0, 0.0, 0.0)
