@@ -39,12 +39,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         "baseline",
         help="run a classical planner (greedy, whca, pibt) and print SPEC §7 metrics",
         description="Run a classical route planner in the warehouse for full episodes "
-        "(seeds seed .. seed+episodes-1) and print the mean SPEC §7 metrics.",
+        "and print the mean SPEC §7 metrics. --seed K is the run's seed: its E episodes use "
+        "the environment seeds K*E .. K*E+E-1, so runs with different seeds share no episode "
+        "(E = --episodes).",
     )
     p.add_argument("--planner", required=True, help=f"one of {', '.join(planner_names())}")
     p.add_argument("--layout", default="small", help="built-in name or layout file")
     p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--seed", type=int, default=0, help="run seed K: episode seeds K*E .. K*E+E-1 (>= 0)"
+    )
     add_overrides_argument(p, "warehouse option, e.g. --set pick_steps=5")
     p.add_argument(
         "--option",
@@ -84,16 +88,25 @@ def _planner_options(options: list[str]) -> dict[str, Any]:
     return out
 
 
+def first_episode_seed(run_seed: int, episodes: int) -> int:
+    """Environment seed of a planner run's first episode: runs ``K`` play the disjoint blocks
+    ``K*episodes … K*episodes+episodes-1``, so their spread is a spread over episodes."""
+    return run_seed * episodes
+
+
 def run_baseline(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
+    first = first_episode_seed(args.seed, args.episodes)
     config = _warehouse_config(args.overrides)
     options = _planner_options(args.options)
     planner = make_planner(args.planner, **options)
     layout = load_layout(args.layout)
     bound = throughput_bound(layout, config)
     start = time.perf_counter()
-    results = run_episodes(planner, layout, args.episodes, args.seed, config)
+    results = run_episodes(planner, layout, args.episodes, first, config)
     wall = time.perf_counter() - start
     mean = results.mean()
     if args.out:
@@ -105,6 +118,7 @@ def run_baseline(args: argparse.Namespace) -> int:
                     "planner": args.planner,
                     "layout": args.layout,
                     "seed": args.seed,
+                    "episode_seeds": [first, first + args.episodes - 1],
                     "episodes": results.episodes,
                     "mean": mean,
                     "bound": bound.deliveries,
@@ -116,7 +130,7 @@ def run_baseline(args: argparse.Namespace) -> int:
     else:
         print(
             f"{args.planner} on {args.layout}, {args.episodes} episodes "
-            f"(seeds {args.seed}..{args.seed + args.episodes - 1}), {wall:.1f} s:"
+            f"(seeds {first}..{first + args.episodes - 1}), {wall:.1f} s:"
         )
         for key, value in mean.items():
             print(f"  {key:20s} {value:10.3f}")
@@ -138,6 +152,7 @@ def _write_run_dir(
     mean: dict[str, float],
     wall: float,
 ) -> None:
+    first = first_episode_seed(args.seed, args.episodes)
     try:
         out.mkdir(parents=True, exist_ok=True)
         cfg = {
@@ -146,6 +161,7 @@ def _write_run_dir(
             "layout": str(args.layout),
             "seed": int(args.seed),
             "episodes": int(args.episodes),
+            "episode_seeds": [first, first + int(args.episodes) - 1],
             "env": to_mapping(config),
         }
         (out / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
@@ -160,7 +176,7 @@ def _write_run_dir(
             writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
             writer.writeheader()
             for i, ep in enumerate(episodes):
-                writer.writerow({"episode": i, "seed": args.seed + i, **ep})
+                writer.writerow({"episode": i, "seed": cfg["episode_seeds"][0] + i, **ep})
         status = {
             "state": "finished",
             "planner": args.planner,

@@ -111,6 +111,13 @@ def test_baseline_cli_writes_a_run_directory(tmp_path, capsys) -> None:
     cfg = yaml.safe_load((out / "config.yaml").read_text())
     assert cfg["planner"] == "whca" and cfg["planner_options"] == {"window": 4}
     assert cfg["layout"] == "small" and cfg["seed"] == 3 and cfg["env"]["max_steps"] == 60
+    # Run seed 3 of 2-episode runs plays seeds 6 and 7: no episode shared with seeds 2 or 4.
+    assert cfg["episode_seeds"] == [6, 7] and printed["episode_seeds"] == [6, 7]
+    with (out / "episodes.csv").open() as fh:
+        assert [r["seed"] for r in csv.DictReader(fh)] == ["6", "7"]
+    config = WarehouseConfig(max_steps=60)
+    direct = run_episodes(make_planner("whca", window=4), "small", 2, seed=6, config=config)
+    assert printed["episodes"] == direct.episodes
     with (out / "metrics.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert list(rows[0]) == [
