@@ -7,6 +7,7 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from agvmarl.cli import add_overrides_argument
 from agvmarl.errors import AgvmarlError, ConfigError
@@ -75,6 +76,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=500, help="steps per episode (default 500)")
     p.add_argument("--scale", choices=("linear", "sqrt", "log"), default="sqrt")
     p.set_defaults(func=cmd_heatmap)
+
+    p = sub.add_parser(
+        "transfer",
+        help="trained runs played on other layouts (zero-shot transfer), as a table",
+        description="Every learner run under SOURCE (run directories or results folders, "
+        "with checkpoints) plays the same seeded greedy episodes on every --layouts target, "
+        "its own included; planners play them as the reference. Writes a Markdown table "
+        "(mean ± 95 %% CI over seeds) and a CSV of every cell.",
+    )
+    p.add_argument("sources", nargs="+", metavar="SOURCE", help="run directories or results")
+    p.add_argument(
+        "--layouts", required=True, help="target layouts: names or files, comma-separated"
+    )
+    p.add_argument(
+        "--planner", action="append", default=[], metavar="NAME", help="reference planner"
+    )
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0, help="episodes use seeds SEED, SEED+1, …")
+    p.add_argument("--steps", type=int, default=None, help="episode length (default: the run's)")
+    p.add_argument("--device", default="cpu", help="torch device for learned policies")
+    p.add_argument("--out", default="transfer.md", help="Markdown table (the CSV goes beside it)")
+    p.set_defaults(func=cmd_transfer)
 
     p = sub.add_parser("watch", help="replay one greedy episode as a GIF and/or an HTML page")
     p.add_argument("run", nargs="?", metavar="RUN", help="run directory")
@@ -379,6 +402,39 @@ def cmd_heatmap(args: argparse.Namespace) -> int:
             f"{m.metrics.get('deliveries', float('nan')):.1f} deliveries per episode"
         )
     print(f"wrote {path}")
+    return 0
+
+
+def cmd_transfer(args: argparse.Namespace) -> int:
+    from agvmarl.experiments.sweep import parse_list
+    from agvmarl.experiments.transfer import (
+        evaluate_transfer,
+        learner_runs,
+        transfer_markdown,
+        write_transfer_csv,
+    )
+
+    if args.episodes < 1 or (args.steps is not None and args.steps < 1):
+        raise ConfigError("--episodes and --steps must be >= 1")
+    layouts = parse_list(args.layouts, "layouts")
+    runs = learner_runs(args.sources)
+    if not runs:
+        raise AgvmarlError(f"no learner runs in {', '.join(args.sources)}")
+
+    def show(cell: Any) -> None:
+        print(
+            f"{cell.algo} ({cell.trained_on or 'planner'}) on {cell.evaluated_on}: "
+            f"{cell.metrics.get('deliveries', float('nan')):.1f} deliveries  [{cell.source}]"
+        )
+
+    cells = evaluate_transfer(
+        runs, layouts, args.planner, args.episodes, args.seed, args.steps, args.device, show
+    )
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(transfer_markdown(cells))
+    csv_path = write_transfer_csv(cells, out.with_suffix(".csv"))
+    print(f"wrote {out}\nwrote {csv_path}")
     return 0
 
 

@@ -158,7 +158,8 @@ def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
     return {k: v[idx] for k, v in columns.items()}
 
 
-def _layout_name(value: Any) -> str:
+def layout_name(value: Any) -> str:
+    """How a layout is named in tables and figures: a built-in name, or a file's stem."""
     text = str(value)
     if os.sep in text or text.endswith(".txt"):
         return Path(text).stem
@@ -196,7 +197,7 @@ def read_run(run_dir: str | Path) -> Run:
         run_dir,
         config,
         algo,
-        _layout_name(layout),
+        layout_name(layout),
         None if seed is None else int(seed),
         read_status(run_dir),
         metrics,

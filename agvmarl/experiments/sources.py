@@ -29,6 +29,12 @@ class Source:
     run_dir: Path | None = None
     note: str = ""
 
+    def on(self, layout_ref: str) -> Source:
+        """The same policy and warehouse options on another layout (zero-shot transfer)."""
+        if layout_ref == self.layout_ref:
+            return self
+        return replace(self, layout=load_layout(layout_ref), layout_ref=layout_ref)
+
     def with_steps(self, steps: int | None) -> WarehouseConfig:
         """The warehouse options with ``max_steps`` replaced (None keeps the run's)."""
         return self.config if steps is None else replace(self.config, max_steps=int(steps))

@@ -13,6 +13,7 @@ flat vectors get an MLP encoder, image-shaped ones the CNN).
 
 from __future__ import annotations
 
+import copy
 import csv
 import time
 from collections.abc import Callable, Mapping
@@ -64,6 +65,19 @@ class Run:
         with path.open(newline="") as f:
             return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
+    def on(self, layout: str, env_options: Mapping[str, Any] | None = None) -> Run:
+        """The same trained agents in another warehouse (zero-shot transfer).
+
+        ``layout``: a built-in name or layout file; the run's warehouse options apply there
+        too, updated by ``env_options``. The agent network is shared by all AGVs, so it drives
+        any number of them (not when trained with ``agent_id``). Returns a new :class:`Run`.
+        """
+        if not self.env.warehouse:
+            raise ConfigError(f"{self.path} was trained on a custom environment, not a layout")
+        moved = copy.copy(self)
+        moved.env = env_factory(layout, {**self.config.env, **dict(env_options or {})})
+        return moved
+
     def policy(self) -> LearnedPolicy:
         return LearnedPolicy(self.agent, name=self.config.algo, device=self.device)
 
@@ -83,7 +97,7 @@ class Run:
         return Evaluation(per_episode, mean_metrics(per_episode))
 
     def __repr__(self) -> str:
-        return f"Run({str(self.path)!r}, algo={self.config.algo!r})"
+        return f"Run({str(self.path)!r}, algo={self.config.algo!r}, env={self.env.name!r})"
 
 
 def _default_out(cfg: TrainConfig, env_name: str) -> Path:

@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 
 from agvmarl.config import parse_override
+from agvmarl.errors import ConfigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,6 +53,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="first episode seed (default: seeds never used in training)",
     )
     e.add_argument("--device", default="cpu")
+    e.add_argument(
+        "--layout",
+        default=None,
+        help="evaluate on another layout (name or file; default: the run's own): transfer",
+    )
+    e.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="env.KEY=VALUE",
+        help="warehouse option for the evaluation, e.g. --set env.max_steps=1000",
+    )
     e.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
     e.set_defaults(func=run_eval)
 
@@ -121,6 +135,14 @@ def run_eval(args: argparse.Namespace) -> int:
     from agvmarl.learn.api import load_run
 
     run = load_run(args.run, device=args.device)
+    options = {}
+    for text in args.overrides:
+        key, value = parse_override(text)
+        if not key.startswith("env."):
+            raise ConfigError(f"--set {text}: eval takes warehouse options only (env.KEY=VALUE)")
+        options[key[len("env.") :]] = value
+    if args.layout is not None or options:
+        run = run.on(args.layout or run.config.layout, options)
     result = run.evaluate(episodes=args.episodes, seed=args.seed)
     if args.json:
         print(
@@ -128,7 +150,8 @@ def run_eval(args: argparse.Namespace) -> int:
                 {
                     "run": str(args.run),
                     "algo": run.config.algo,
-                    "layout": run.config.layout,
+                    "layout": run.env.name,
+                    "trained_on": run.config.layout,
                     "episodes": [_nan_to_none(e) for e in result.episodes],
                     "mean": _nan_to_none(result.mean),
                 },
@@ -137,7 +160,10 @@ def run_eval(args: argparse.Namespace) -> int:
         )
         return 0
     keys = list(result.mean)
-    print(f"{run.config.algo} on {run.config.layout}: {args.episodes} greedy episodes")
+    where = run.env.name
+    if where != run.config.layout:
+        where += f" (trained on {run.config.layout})"
+    print(f"{run.config.algo} on {where}: {args.episodes} greedy episodes")
     print("episode " + " ".join(f"{k[:16]:>16s}" for k in keys))
     for i, ep in enumerate(result.episodes):
         print(f"{i:7d} " + " ".join(_cell(ep.get(k)) for k in keys))

@@ -12,6 +12,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from agvmarl.errors import ConfigError
+
 
 def image_shape(shape: Sequence[int]) -> tuple[int, int, int] | None:
     """``(C, H, W)`` for image-shaped inputs (2-D gets one channel), ``None`` for vectors."""
@@ -99,9 +101,21 @@ class AgentNetwork(nn.Module):
             nn.Linear(rnn_hidden, head_hidden), nn.ReLU(), nn.Linear(head_hidden, n_actions)
         )
 
-    def init_hidden(self, batch: int, device: torch.device | str | None = None) -> torch.Tensor:
-        """Zero GRU state ``(batch, N, rnn_hidden)``: the state at an episode's start."""
-        return torch.zeros(batch, self.n_agents, self.rnn_hidden, device=device)
+    def init_hidden(
+        self, batch: int, device: torch.device | str | None = None, n_agents: int | None = None
+    ) -> torch.Tensor:
+        """Zero GRU state ``(batch, N, rnn_hidden)``: the state at an episode's start.
+
+        ``n_agents`` (default: the N it was built for) lets the shared network drive another
+        number of agents, e.g. on a new layout; not with ``agent_id``, whose one-hot is N wide.
+        """
+        n = self.n_agents if n_agents is None else int(n_agents)
+        if n != self.n_agents and self.agent_id:
+            raise ConfigError(
+                f"this agent network was trained with agent_id on {self.n_agents} agents: "
+                f"it cannot control {n} (train with agent_id=false to transfer across layouts)"
+            )
+        return torch.zeros(batch, n, self.rnn_hidden, device=device)
 
     def _features(self, obs: torch.Tensor) -> torch.Tensor:
         """``(..., N, *obs_shape)`` -> ``(..., N, gru_in)``."""

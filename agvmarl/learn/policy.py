@@ -31,11 +31,12 @@ class LearnedPolicy:
         self.hidden: torch.Tensor | None = None
 
     def reset(self, env: Any) -> None:
-        self.hidden = self.agent.init_hidden(env.num_envs, self.device)
+        # The env's own agent count: a network trained on one layout may drive another.
+        self.hidden = self.agent.init_hidden(env.num_envs, self.device, env.n_agents)
 
     def q_values(self, env: Any) -> np.ndarray:
         """``(B, N, A)`` Q-values for the current observations (advances the GRU state)."""
-        if self.hidden is None or self.hidden.shape[0] != env.num_envs:
+        if self.hidden is None or tuple(self.hidden.shape[:2]) != (env.num_envs, env.n_agents):
             self.reset(env)
         q, self.hidden = greedy_q(self.agent, env.observations(), self.hidden, self.device)
         return q

@@ -221,7 +221,7 @@ def greedy_episodes(
     obs = env.observations()
     sim += time.perf_counter() - t0
     sim_cpu += time.thread_time() - c0
-    hidden = [a.init_hidden(per, device) for a in agents]
+    hidden = [a.init_hidden(per, device, env.n_agents) for a in agents]
     active = np.ones(B, dtype=bool)
     for _ in range(max_steps):
         q = np.empty((B, env.n_agents, env.n_actions), dtype=np.float32)

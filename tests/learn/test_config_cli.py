@@ -139,3 +139,17 @@ def test_cli_train_then_eval_per_episode(
     assert set(doc["mean"]) >= {"episode_reward", "deliveries", "avg_path_length"}
     assert main(["eval", str(out), "--episodes", "2"]) == 0
     assert "mean" in capsys.readouterr().out
+    # Transfer: the same network on another layout and episode length.
+    assert main(["eval", str(out), "--episodes", "2", "--layout", "large", "--json"]) == 0
+    moved = json.loads(capsys.readouterr().out)
+    assert (moved["layout"], moved["trained_on"]) == ("large", "small")
+    assert len(moved["episodes"]) == 2 and moved["mean"]["collisions"] == 0
+    # Naming its own layout and options changes nothing: the same seeded episodes.
+    assert main(["eval", str(out), "--episodes", "3", "--json", "--layout", "small"]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes"] == doc["episodes"]
+    assert main(["eval", str(out), "--episodes", "3", "--json", "--set", "env.max_steps=20"]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes"] == doc["episodes"]
+    assert main(["eval", str(out), "--set", "lr=1e-3"]) == 2
+    assert "eval takes warehouse options only (env.KEY=VALUE)" in capsys.readouterr().err
+    assert main(["eval", str(out), "--layout", "nowhere"]) == 2
+    assert "nowhere" in capsys.readouterr().err

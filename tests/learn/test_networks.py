@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
+from agvmarl.errors import ConfigError
 from agvmarl.learn.mixers import QMixer, VDNMixer, make_mixer
 from agvmarl.learn.networks import AgentNetwork
 
@@ -90,3 +92,17 @@ def test_vdn_is_the_sum_and_iql_has_no_mixer() -> None:
     torch.testing.assert_close(VDNMixer()(q, None), q.sum(-1))
     assert make_mixer("none", 4, (1, 20, 20)) is None
     assert list(VDNMixer().parameters()) == []
+
+
+def test_shared_network_drives_another_number_of_agents() -> None:
+    net = AgentNetwork((2, 9, 9), n_agents=3, n_actions=5)
+    obs = torch.rand(2, 7, 2, 9, 9)
+    q, h = net(obs, net.init_hidden(2, n_agents=7))
+    assert q.shape == (2, 7, 5) and h.shape == (2, 7, 64)
+    # Each agent's Q depends only on its own observation: the first 3 of 7 equal a 3-agent call.
+    q3, _ = net(obs[:, :3], net.init_hidden(2))
+    torch.testing.assert_close(q[:, :3], q3)
+    with_id = AgentNetwork((2, 9, 9), n_agents=3, n_actions=5, agent_id=True)
+    with_id.init_hidden(2, n_agents=3)  # its own N is fine
+    with pytest.raises(ConfigError, match="agent_id on 3 agents: it cannot control 7"):
+        with_id.init_hidden(2, n_agents=7)

@@ -1,0 +1,120 @@
+"""Zero-shot transfer: a trained run played on layouts it was not trained on."""
+
+import csv
+
+import pytest
+
+from agvmarl.cli import main
+from agvmarl.experiments import transfer
+from agvmarl.experiments.sources import from_run
+from agvmarl.learn.api import train
+from agvmarl.policy import run_episodes
+from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.layout import generate_layout
+
+TINY = {
+    "env": {"max_steps": 20},
+    "num_envs": 2,
+    "rollout_steps": 2,
+    "learning_starts": 2,
+    "batch_size": 4,
+    "chunk_len": 5,
+    "burn_in": 2,
+    "obs_channels": [4],
+    "obs_hidden": 16,
+    "rnn_hidden": 16,
+    "head_hidden": 16,
+    "state_channels": [4],
+    "state_embed": 16,
+    "mixing_embed": 8,
+    "hypernet_hidden": 16,
+    "total_steps": 4,
+    "eval_every": 2,
+    "eval_episodes": 2,
+    "eval_batch": 2,
+    "threads": 1,
+}
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    """Two tiny trained runs (seeds 0, 1) under RESULTS/runs, and a generated layout file."""
+    root = tmp_path_factory.mktemp("transfer")
+    for seed in (0, 1):
+        train("small", "qmix", {**TINY, "seed": seed}, out=root / f"runs/small/qmix/seed{seed}")
+    # 10 AGVs on a layout of another size and shape than small's 8 on 12x16.
+    layout = generate_layout(block_rows=4, block_cols=3, stations=2, chargers=10, seed=3)
+    path = root / "other.txt"
+    path.write_text(layout.to_text())
+    return root, path
+
+
+def test_every_run_plays_every_layout_the_same_episodes(results):
+    root, other = results
+    runs = transfer.learner_runs([root, root / "runs/small/qmix/seed0"])
+    assert [r.seed for r in runs] == [0, 1]  # a run named twice is played once
+    cells = transfer.evaluate_transfer(
+        runs, ["small", str(other)], ["greedy"], episodes=2, steps=80
+    )
+    assert [(c.algo, c.trained_on, c.evaluated_on) for c in cells] == [
+        ("qmix", "small", "small"),
+        ("qmix", "small", "other"),
+        ("qmix", "small", "small"),
+        ("qmix", "small", "other"),
+        ("planner:greedy", "", "small"),
+        ("planner:greedy", "", "other"),
+    ]
+    assert [c.in_domain for c in cells[:2]] == [True, False]
+    # The transfer cell is exactly the run's policy in the other warehouse, same seeds.
+    source = from_run(runs[0].path)
+    direct = run_episodes(source.policy, str(other), 2, 0, WarehouseConfig(max_steps=80))
+    assert cells[1].metrics == pytest.approx(direct.mean(), nan_ok=True)
+    assert cells[-1].metrics["deliveries"] > 0  # long enough for the planner to deliver
+    assert all(c.metrics["collisions"] == 0 for c in cells)
+    md = transfer.transfer_markdown(cells)
+    assert "| algorithm | trained on | runs | small | other |" in md
+    assert "| qmix | small | 2 | **" in md  # in-domain in bold, 2 seeds with a CI
+    assert "| planner:greedy | – | 1 |" in md
+    path = transfer.write_transfer_csv(cells, root / "t.csv")
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 6 and rows[1]["evaluated_on"] == "other"
+    assert float(rows[1]["deliveries"]) == pytest.approx(direct.mean()["deliveries"])
+
+
+def test_transfer_cli_and_its_errors(results, tmp_path, capsys):
+    root, other = results
+    out = tmp_path / "tab" / "transfer.md"
+    argv = ["transfer", str(root), "--layouts", f"small,{other}", "--episodes", "1"]
+    assert main([*argv, "--steps", "10", "--out", str(out)]) == 0
+    assert "qmix (small) on other" in capsys.readouterr().out
+    assert out.is_file() and out.with_suffix(".csv").is_file()
+    assert main([*argv[:3], "small,nowhere"]) == 2
+    assert "nowhere" in capsys.readouterr().err
+    assert main(["transfer", str(tmp_path), "--layouts", "small"]) == 2
+    assert "not a results directory" in capsys.readouterr().err
+
+
+def test_planner_runs_are_not_transfer_sources(tmp_path, capsys):
+    run = tmp_path / "runs/small/planner-greedy/seed0"
+    argv = ["baseline", "--planner", "greedy", "--episodes", "1", "--set", "max_steps=5"]
+    assert main([*argv, "--out", str(run)]) == 0
+    assert transfer.learner_runs([tmp_path]) == []
+    capsys.readouterr()
+    assert main(["transfer", str(tmp_path), "--layouts", "small"]) == 2
+    assert "no learner runs in" in capsys.readouterr().err
+
+
+def test_layout_show_and_generate(tmp_path, capsys):
+    assert main(["layout", "show", "small"]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("....CCCCCCCC....") and "12x16 cells, 8 AGVs" in text
+    out = tmp_path / "g.txt"
+    gen = ["layout", "generate", "--block-rows", "2", "--chargers", "5", "--seed", "1"]
+    assert main([*gen, "--out", str(out)]) == 0
+    assert "5 AGVs" in capsys.readouterr().out
+    assert out.read_text() == generate_layout(block_rows=2, chargers=5, seed=1).to_text()
+    assert main(["layout", "show", str(out)]) == 0  # the file parses as a layout
+    capsys.readouterr()
+    assert main(["layout", "generate", "--block-height", "3", "--block-width", "3"]) == 2
+    assert "enclose their inner storage cells" in capsys.readouterr().err
