@@ -358,8 +358,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     bad = [f for f in formats if f not in ("png", "svg", "pdf")]
     if bad or not formats:
         raise ConfigError(f"--format: {args.format!r}; choose from png, svg, pdf")
-    if args.smooth < 1 or args.final_window < 1:
-        raise ConfigError("--smooth and --final-window must be >= 1")
+    _check_windows(args)
     for path in plot_results(
         args.results,
         args.out,
@@ -392,6 +391,7 @@ def cmd_heatmap(args: argparse.Namespace) -> int:
 
     if args.episodes < 1 or args.steps < 1:
         raise ConfigError("--episodes and --steps must be >= 1")
+    _check_suffix(args.out, (".png", ".svg", ".pdf"), "--out")
     chosen = _sources(args, args.runs)
     if not chosen:
         raise AgvmarlError("heatmap needs at least one RUN, --planner NAME or --random")
@@ -448,6 +448,8 @@ def cmd_watch(args: argparse.Namespace) -> int:
         raise AgvmarlError("watch needs --gif FILE and/or --html FILE")
     if args.steps < 1 or args.every < 1 or args.fps <= 0 or args.cell < 4:
         raise ConfigError("--steps, --every must be >= 1, --fps > 0, --cell >= 4")
+    _check_suffix(args.gif, (".gif",), "--gif")
+    _check_suffix(args.html, (".html", ".htm"), "--html")
     (source,) = _sources(args, [args.run] if args.run else [])
     rec = replay.record(source, seed=args.seed, steps=args.steps)
     last = rec.frames[-1]["metrics"]
@@ -475,9 +477,22 @@ def cmd_collect(args: argparse.Namespace) -> int:
     return 1 if counts.get("differs") else 0
 
 
+def _check_windows(args: argparse.Namespace) -> None:
+    if args.smooth < 1 or args.final_window < 1:
+        raise ConfigError("--smooth and --final-window must be >= 1")
+
+
+def _check_suffix(path: str | None, allowed: tuple[str, ...], flag: str) -> None:
+    """Refuse an output file type before any episode is played."""
+    if path is not None and Path(path).suffix.lower() not in allowed:
+        raise ConfigError(f"{flag} {path}: the file must end in {' or '.join(allowed)}")
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from agvmarl.experiments.report import write_report
 
+    _check_windows(args)
+    _check_suffix(args.out, (".html", ".htm"), "--out")
     out_html = Path(args.out) if args.out else None
     out_md = out_html.with_suffix(".md") if out_html else None
     html_path, md_path = write_report(

@@ -26,6 +26,7 @@ from agvmarl.experiments.runs import (
     PAPER_METRICS,
     Run,
     algo_order,
+    check_unique,
     find_runs,
     group_runs,
     warehouse_config,
@@ -152,8 +153,24 @@ def _fmt(value: float, digits: int = 2) -> str:
     return f"{value:.{digits}f}" if abs(value) < 10_000 else f"{value:.0f}"
 
 
+def left_out_note(runs: Sequence[Run]) -> str:
+    """A line naming the unfinished runs the tables leave out ("" when there are none)."""
+    names = [
+        f"{r.layout}/{r.algo}"
+        + (f" seed {r.seed}" if r.seed is not None else "")
+        + f" ({r.state}"
+        + (f" at step {r.metrics['training_step'][-1]:.0f})" if r.n_evals else ")")
+        for r in runs
+        if r.unfinished
+    ]
+    return ("Left out, not finished: " + "; ".join(names) + ".") if names else ""
+
+
 def table_markdown(
-    rows: Sequence[FinalRow], metrics: Sequence[str] = PAPER_METRICS, window: int = 5
+    rows: Sequence[FinalRow],
+    metrics: Sequence[str] = PAPER_METRICS,
+    window: int = 5,
+    note: str = "",
 ) -> str:
     """The final-performance table as Markdown; the best mean per layout and metric in bold."""
     head = ["layout", "algorithm", "runs", "final step"]
@@ -194,7 +211,7 @@ def table_markdown(
     lines.append(
         f"Final performance of a run: mean of its last {window} evaluations (planners: "
         "all). Over runs: mean ± half width of the 95 % Student-t interval, and the "
-        "interquartile mean (⌊n/4⌋ cut at each end)."
+        "interquartile mean (⌊n/4⌋ cut at each end)." + (f" {note}" if note else "")
     )
     return "\n".join(lines) + "\n"
 
@@ -278,7 +295,10 @@ def _p_text(p: float) -> str:
 
 
 def comparison_markdown(
-    rows: Sequence[ComparisonRow], metrics: Sequence[str] = PAPER_METRICS, window: int = 5
+    rows: Sequence[ComparisonRow],
+    metrics: Sequence[str] = PAPER_METRICS,
+    window: int = 5,
+    note: str = "",
 ) -> str:
     """The comparison table as Markdown: difference [95 % CI] and Welch p per metric."""
     head = ["layout", "algorithm", "runs"]
@@ -314,6 +334,7 @@ def comparison_markdown(
         "t-interval (unequal variances) and the two-sided p; bold where the interval "
         "excludes 0. The p values are not corrected for the several comparisons per layout "
         "and metric: with 5 seeds a lone p near 0.05 is weak evidence."
+        + (f" {note}" if note else "")
     )
     return "\n".join(lines) + "\n"
 
@@ -529,6 +550,7 @@ def plot_results(
 
     root = Path(root)
     runs = find_runs(root)
+    check_unique(runs)
     out_dir = Path(out_dir) if out_dir else root / "figures"
     tables_dir = Path(tables_dir) if tables_dir else root / "tables"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -580,15 +602,18 @@ def plot_results(
                         )
             _legend(fig, axes.ravel())
             save(fig, "curves")
-    rows = final_table(runs, window=final_window, confidence=confidence)
+    # Curves show unfinished runs as far as they got; final performance is for finished ones.
+    complete = [r for r in runs if not r.unfinished]
+    note = left_out_note(runs)
+    rows = final_table(complete, window=final_window, confidence=confidence)
     md = tables_dir / "final.md"
-    md.write_text(table_markdown(rows, metrics, final_window))
+    md.write_text(table_markdown(rows, metrics, final_window, note))
     written.append(md)
     written.append(write_table_csv(rows, tables_dir / "final.csv"))
-    comparisons = comparison_table(runs, reference, metrics, final_window, confidence)
+    comparisons = comparison_table(complete, reference, metrics, final_window, confidence)
     if comparisons:
         md = tables_dir / "compare.md"
-        md.write_text(comparison_markdown(comparisons, metrics, final_window))
+        md.write_text(comparison_markdown(comparisons, metrics, final_window, note))
         written.append(md)
         written.append(write_comparison_csv(comparisons, tables_dir / "compare.csv", metrics))
     else:  # no stale comparison from an earlier call may outlive its reference

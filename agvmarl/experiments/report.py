@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import html
+import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -67,6 +68,11 @@ def _md_table_to_html(md: str) -> str:
     out.append("</tbody></table>")
     out += [f"<p class='note'>{html.escape(n)}</p>" for n in notes]
     return "".join(out)
+
+
+def _link(target: Path, page: Path) -> str:
+    """``target`` as a relative link from the page ``page`` (which may live outside RESULTS)."""
+    return Path(os.path.relpath(target.resolve(), page.resolve().parent)).as_posix()
 
 
 def _img_tag(path: Path, alt: str) -> str:
@@ -153,7 +159,7 @@ def write_report(
         png = figures / f"curves_{layout}.png"
         if png.is_file():
             h.append(f"<h3>{html.escape(layout)}</h3>" + _img_tag(png, f"curves {layout}"))
-            rel = png.relative_to(root)
+            rel = Path(_link(png, out_md))
             md += [
                 f"### {layout}",
                 "",
@@ -166,7 +172,8 @@ def write_report(
     h.append(
         "<h2>Final performance</h2>"
         + _md_table_to_html(table_md)
-        + "<p class='note'>Also as <a href='tables/final.csv'>tables/final.csv</a> "
+        + f"<p class='note'>Also as <a href='{html.escape(_link(tables / 'final.csv', out_html))}'>"
+        "tables/final.csv</a> "
         "(all metrics, with sd and n).</p>"
     )
     md += ["## Final performance", "", table_md, "All metrics: `tables/final.csv`.", ""]
@@ -187,15 +194,16 @@ def write_report(
         md += ["## Heat maps", ""]
         for p in heatmaps:
             h.append(_img_tag(p, p.stem))
-            md += [f"![{p.stem}]({p.relative_to(root).as_posix()})", ""]
+            md += [f"![{p.stem}]({_link(p, out_md)})", ""]
     replays = sorted((root / "replays").glob("*.html")) + sorted((root / "replays").glob("*.gif"))
     if replays:
         h.append("<h2>Replays</h2><ul>")
         md += ["## Replays", ""]
         for p in replays:
             rel = p.relative_to(root).as_posix()
-            h.append(f"<li><a href='{html.escape(rel)}'>{html.escape(rel)}</a></li>")
-            md.append(f"- [{rel}]({rel})")
+            href = html.escape(_link(p, out_html))
+            h.append(f"<li><a href='{href}'>{html.escape(rel)}</a></li>")
+            md.append(f"- [{rel}]({_link(p, out_md)})")
         h.append("</ul>")
         md.append("")
 

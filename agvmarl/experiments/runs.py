@@ -12,7 +12,7 @@ import csv
 import json
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -85,6 +85,11 @@ class Run:
     @property
     def state(self) -> str:
         return str(self.status.get("state", "unknown"))
+
+    @property
+    def unfinished(self) -> bool:
+        """Still training or stopped early: its last evaluations are not final performance."""
+        return self.state in UNFINISHED_STATES
 
     @property
     def n_evals(self) -> int:
@@ -237,6 +242,22 @@ def find_runs(root: str | Path) -> list[Run]:
     return found
 
 
+def check_unique(runs: Sequence[Run]) -> None:
+    """Refuse two runs of one (layout, algorithm, seed): pooled as two "seeds", they would
+    shrink every interval (e.g. a results folder holding two grids)."""
+    seen: dict[tuple[str, str, int], Path] = {}
+    for run in runs:
+        if run.seed is None:
+            continue
+        key = (run.layout, run.algo, run.seed)
+        if key in seen:
+            raise AgvmarlError(
+                f"two runs of {run.layout}/{run.algo} seed {run.seed}: {seen[key]} and "
+                f"{run.path}; point the command at one grid (e.g. RESULTS/runs)"
+            )
+        seen[key] = run.path
+
+
 def layout_order(name: str) -> tuple[int, str]:
     """Sort key: the paper's layouts first (small, large), then by name."""
     known = ("small", "large")
@@ -280,6 +301,7 @@ def warehouse_config(config: Mapping[str, Any]) -> WarehouseConfig:
 
 
 # What of a run directory is kept in a repository: small text files, no checkpoints.
+UNFINISHED_STATES = ("running", "interrupted")
 KEPT_FILES = ("config.yaml", "metrics.csv", "status.json")
 
 

@@ -162,3 +162,30 @@ def test_no_comparison_without_the_reference(results_dir, tmp_path):
     )
     assert not any(p.name.startswith("compare") for p in written)
     assert not (tables / "compare.md").exists()
+
+
+def test_unfinished_runs_are_drawn_but_left_out_of_the_tables(tmp_path):
+    def rows(level, steps):
+        return [{"training_step": s, "deliveries": level} for s in steps]
+
+    for seed, level in enumerate((30.0, 32.0, 34.0)):
+        write_run(
+            tmp_path / f"runs/small/iql/seed{seed}",
+            {"algo": "iql", "layout": "small", "seed": seed},
+            rows(level, range(0, 100, 10)),
+        )
+    write_run(
+        tmp_path / "runs/small/iql/seed3",
+        {"algo": "iql", "layout": "small", "seed": 3},
+        rows(2.0, (0, 10, 20)),  # stopped early: its last evaluations are no final level
+        state="interrupted",
+    )
+    plots.plot_results(tmp_path, formats=("png",))
+    with (tmp_path / "tables/final.csv").open() as fh:
+        (row,) = list(csv.DictReader(fh))
+    assert row["n_runs"] == "3" and float(row["deliveries_mean"]) == pytest.approx(32.0)
+    md = (tmp_path / "tables/final.md").read_text()
+    assert "Left out, not finished: small/iql seed 3 (interrupted at step 20)." in md
+    # The curve still shows it where it got to: 4 seeds at step 10, 3 after step 20.
+    curve = plots.aggregate(group_runs(find_runs(tmp_path))["small"]["iql"], "deliveries")
+    assert curve.n[1] == 4 and curve.n[-1] == 3

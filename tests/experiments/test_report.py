@@ -52,3 +52,37 @@ def test_report_against_another_reference_and_an_absent_one(results_dir, tmp_pat
     assert main(["plot", str(root), "--reference", "qmix", "--format", "png"]) == 2
     err = capsys.readouterr().err
     assert "--reference 'qmix': no runs of it" in err and "iql, planner:pibt" in err
+
+
+def test_report_links_work_from_a_page_outside_results(results_dir, tmp_path):
+    root = tmp_path / "res"
+    shutil.copytree(results_dir, root)
+    (root / "replays").mkdir()
+    (root / "replays" / "r.html").write_text("<html></html>")
+    html_path, md_path = write_report(root, tmp_path / "pages" / "r.html", tmp_path / "r.md")
+    md = md_path.read_text()
+    assert "![curves small](res/figures/curves_small.png)" in md
+    assert "- [replays/r.html](res/replays/r.html)" in md
+    page = html_path.read_text()
+    assert "href='../res/replays/r.html'" in page and "href='../res/tables/final.csv'" in page
+    for link in ("res/figures/curves_small.png", "res/replays/r.html"):
+        assert (md_path.parent / link).is_file()
+
+
+def test_bad_report_and_output_arguments_are_refused_before_work(tmp_path, capsys):
+    for argv, message in [
+        (["report", str(tmp_path), "--final-window", "0"], "--final-window must be >= 1"),
+        (["report", str(tmp_path), "--out", "r.pdf"], "must end in .html or .htm"),
+        (["heatmap", "--random", "--out", "h.txt"], "must end in .png or .svg or .pdf"),
+        (["watch", "--random", "--gif", "w.png"], "--gif w.png: the file must end in .gif"),
+    ]:
+        assert main(argv) == 2
+        assert message in capsys.readouterr().err
+
+
+def test_two_grids_in_one_folder_are_refused(results_dir, tmp_path, capsys):
+    shutil.copytree(results_dir, tmp_path / "a")
+    shutil.copytree(results_dir, tmp_path / "b")
+    assert main(["plot", str(tmp_path), "--format", "png"]) == 2
+    err = capsys.readouterr().err
+    assert "two runs of small/qmix-local seed 0" in err and "one grid" in err
