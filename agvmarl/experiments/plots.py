@@ -216,6 +216,11 @@ def table_markdown(
     return "\n".join(lines) + "\n"
 
 
+def _csv_cells(line: Sequence[Any]) -> list[Any]:
+    """A CSV row with NaN and inf written as empty cells."""
+    return ["" if isinstance(v, float) and not math.isfinite(v) else v for v in line]
+
+
 def write_table_csv(
     rows: Sequence[FinalRow], path: str | Path, metrics: Sequence[str] = ALL_METRICS
 ) -> Path:
@@ -232,9 +237,7 @@ def write_table_csv(
             for m in metrics:
                 s = r.stats.get(m)
                 line += [s.mean, s.half_width, s.iqm, s.sd, s.n] if s else [""] * 5
-            writer.writerow(
-                ["" if isinstance(v, float) and not math.isfinite(v) else v for v in line]
-            )
+            writer.writerow(_csv_cells(line))
     return path
 
 
@@ -357,9 +360,7 @@ def write_comparison_csv(
             for m in metrics:
                 d = r.diffs.get(m)
                 line += [d.diff, d.half_width, d.df, d.t, d.p_value] if d else [""] * 5
-            writer.writerow(
-                ["" if isinstance(v, float) and not math.isfinite(v) else v for v in line]
-            )
+            writer.writerow(_csv_cells(line))
     return path
 
 
