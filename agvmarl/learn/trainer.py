@@ -455,12 +455,14 @@ class Trainer:
         self.writer = _tensorboard(self.out / "tb", purge_step=self.step or None)
         state = "running"
         self._write_status(state)
-        if self.step == 0 and self.evals == 0:
-            self.evaluate()
         bar = _Bar(self.progress, cfg.total_steps, self.step)
-        last_log = (time.perf_counter(), self.collector.env_steps, self.step)
         try:
             with StopRequest() as stop, bar:
+                # The step-0 evaluation is inside: a stop (or a crash) during it still
+                # leaves a checkpoint to resume from, like any later one.
+                if self.step == 0 and self.evals == 0:
+                    self.evaluate()
+                last_log = (time.perf_counter(), self.collector.env_steps, self.step)
                 while self.step < cfg.total_steps:
                     if stop.requested or (stop_at is not None and self.step >= stop_at):
                         state = "interrupted"

@@ -190,3 +190,28 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tmp_path: Path, signame: 
     assert done.returncode == 0, done.stderr
     status = json.loads((out / "status.json").read_text())
     assert status["state"] == "finished" and status["training_step"] == stopped + 4
+
+
+def test_a_stop_during_the_first_evaluation_leaves_a_resumable_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import json
+    import os
+    import signal
+
+    run = trainer(tmp_path / "r")
+    first = run.evaluate
+
+    def evaluate_then_ctrl_c() -> None:
+        os.kill(os.getpid(), signal.SIGINT)  # arrives while the step-0 evaluation runs
+        first()
+
+    monkeypatch.setattr(run, "evaluate", evaluate_then_ctrl_c)
+    status = run.run()
+    assert status["state"] == "interrupted" and status["training_step"] == 0
+    assert (tmp_path / "r" / "checkpoints" / "last.pt").is_file()
+    assert len(rows(tmp_path / "r")) == 1  # the step-0 evaluation was finished and kept
+    resumed = trainer(tmp_path / "r", resume=True).run()
+    assert resumed["state"] == "finished" and resumed["training_step"] == TINY["total_steps"]
+    assert json.loads((tmp_path / "r" / "status.json").read_text())["state"] == "finished"
+    assert [r["training_step"] for r in rows(tmp_path / "r")] == ["0", "2", "4", "6", "8"]
