@@ -44,12 +44,8 @@ def _states(runs: Sequence[Run]) -> dict[str, int]:
 
 
 def _md_table_to_html(md: str) -> str:
-    """The Markdown pipe tables our plot module writes, as HTML (no Markdown dependency)."""
-    lines = [ln for ln in md.splitlines() if ln.strip()]
-    rows = [ln for ln in lines if ln.startswith("|")]
-    notes = [ln for ln in lines if not ln.startswith("|")]
-    if len(rows) < 2:
-        return "<p>" + html.escape(md) + "</p>"
+    """The Markdown pipe tables (one or more, with text lines between them) that our table
+    writers produce, as HTML (no Markdown dependency)."""
 
     def cells(line: str) -> list[str]:
         return [c.strip() for c in line.strip().strip("|").split("|")]
@@ -60,13 +56,28 @@ def _md_table_to_html(md: str) -> str:
             return f"<b>{text[2:-2]}</b>"
         return text
 
-    out = ["<table class='t'><thead><tr>"]
-    out += [f"<th>{fmt(c)}</th>" for c in cells(rows[0])]
-    out.append("</tr></thead><tbody>")
-    for line in rows[2:]:
-        out.append("<tr>" + "".join(f"<td>{fmt(c)}</td>" for c in cells(line)) + "</tr>")
-    out.append("</tbody></table>")
-    out += [f"<p class='note'>{html.escape(n)}</p>" for n in notes]
+    out: list[str] = []
+    block: list[str] = []
+
+    def flush() -> None:
+        if len(block) >= 2:  # header and separator, then the rows
+            out.append("<table class='t'><thead><tr>")
+            out.extend(f"<th>{fmt(c)}</th>" for c in cells(block[0]))
+            out.append("</tr></thead><tbody>")
+            for line in block[2:]:
+                out.append("<tr>" + "".join(f"<td>{fmt(c)}</td>" for c in cells(line)) + "</tr>")
+            out.append("</tbody></table>")
+        elif block:
+            out.append(f"<p>{html.escape(block[0])}</p>")
+        block.clear()
+
+    for line in (ln for ln in md.splitlines() if ln.strip()):
+        if line.startswith("|"):
+            block.append(line)
+            continue
+        flush()
+        out.append(f"<p class='note'>{fmt(line.strip())}</p>")
+    flush()
     return "".join(out)
 
 
@@ -177,6 +188,12 @@ def write_report(
         "(all metrics, with sd and n).</p>"
     )
     md += ["## Final performance", "", table_md, "All metrics: `tables/final.csv`.", ""]
+
+    transfer = tables / "transfer.md"
+    if transfer.is_file():  # written by `agvmarl transfer RESULTS --out RESULTS/tables/…`
+        transfer_md = transfer.read_text()
+        h.append("<h2>Transfer to other layouts</h2>" + _md_table_to_html(transfer_md))
+        md += ["## Transfer to other layouts", "", transfer_md]
 
     compare = tables / "compare.md"
     if compare.is_file():

@@ -86,3 +86,24 @@ def test_two_grids_in_one_folder_are_refused(results_dir, tmp_path, capsys):
     assert main(["plot", str(tmp_path), "--format", "png"]) == 2
     err = capsys.readouterr().err
     assert "two runs of small/qmix-local seed 0" in err and "one grid" in err
+
+
+def test_report_shows_a_transfer_table_when_there_is_one(results_dir, tmp_path):
+    from agvmarl.experiments.transfer import Cell, transfer_markdown
+
+    root = tmp_path / "res"
+    shutil.copytree(results_dir, root)
+    cells = [
+        Cell("iql", "small", target, f"run{seed}", 2, {"deliveries": d, "avg_path_length": 9.0})
+        for seed, (target, d) in enumerate([("small", 10.0), ("large", 7.0), ("small", 12.0)])
+    ]
+    (root / "tables").mkdir(exist_ok=True)
+    (root / "tables" / "transfer.md").write_text(transfer_markdown(cells))
+    html_path, md_path = write_report(root)
+    page = html_path.read_text()
+    assert "<h2>Transfer to other layouts</h2>" in page
+    # Two tables (one per metric), each with its own header row.
+    section = page.split("<h2>Transfer to other layouts</h2>")[1].split("<h2>")[0]
+    assert section.count("<table class='t'>") == 2 and section.count("<th>large</th>") == 2
+    assert "<td><b>11.00 ± 12.71</b></td>" in section  # in-domain: 2 runs, t_{0.975,1}
+    assert "## Transfer to other layouts" in md_path.read_text()
