@@ -3,8 +3,10 @@
 Each run is one run directory ``OUT/runs/<layout>/<algo>/seed<k>/`` made by one call of
 :func:`run_one`, which shells out to the learners' ``agvmarl train`` (or the planners'
 ``agvmarl baseline`` for algos named ``planner:NAME``). A run whose ``status.json`` says
-``finished`` is skipped; one that exists but did not finish is resumed (``--resume``). The
-backend only decides where ``run_one`` executes, so the results are the same either way.
+``finished`` is skipped; one that exists but did not finish is resumed (``--resume``), except
+a learner run that stopped before its first checkpoint, which is moved aside and started
+again. The backend only decides where ``run_one`` executes, so the results are the same
+either way.
 """
 
 from __future__ import annotations
@@ -93,7 +95,9 @@ def parse_seeds(text: str) -> list[int]:
                 seeds.extend(range(int(lo), int(hi) + 1))
             else:
                 seeds.append(int(part))
-    except ValueError as exc:
+    except ConfigError:  # a ValueError too, but its message already says what is wrong
+        raise
+    except ValueError as exc:  # int() of something that is not a number
         raise ConfigError(f"--seeds: {text!r} is not a count, a list or a range of seeds") from exc
     if len(set(seeds)) != len(seeds) or not seeds:
         raise ConfigError(f"--seeds: {text!r} repeats a seed or is empty")
@@ -363,21 +367,29 @@ def _overrides_for(spec: RunSpec) -> list[str]:
     return [text[len("env.") :] for text in spec.overrides if text.startswith("env.")]
 
 
+LOCK_NAME = ".sweep.lock"
+
+
 @contextlib.contextmanager
-def _run_lock(run_dir: Path) -> Iterator[None]:
-    """An exclusive lock on the run directory, so two sweeps never run the same run."""
+def _run_lock(run_dir: Path) -> Iterator[int]:
+    """An exclusive lock on the run directory, so two sweeps never run the same run.
+
+    Yields the lock's file descriptor, which ``run_one`` hands down to the run's process:
+    an flock belongs to the open file and lasts until every process holding it has closed
+    it, so the lock lives as long as the run does, even when the sweep dies without
+    cleaning up (SIGKILL, an OOM kill).
+    """
     import fcntl
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    with (run_dir / ".sweep.lock").open("w") as fh:
+    with (run_dir / LOCK_NAME).open("w") as fh:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
             raise AgvmarlError(f"{run_dir}: another process is running this run") from exc
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+        # No LOCK_UN on the way out: it would release a still running child's lock too.
+        # Closing our descriptor leaves the lock to whoever still holds it.
+        yield fh.fileno()
 
 
 def require_backends(specs: Sequence[RunSpec]) -> None:
@@ -399,35 +411,106 @@ def require_backends(specs: Sequence[RunSpec]) -> None:
             )
 
 
+# What run_one returns for a run another sweep finished after this one planned it.
+SKIPPED = "skipped"
+
+
+def _never_checkpointed(spec: RunSpec, state: str) -> bool:
+    """A learner run that started but has no ``last.pt`` to resume from.
+
+    The trainer writes ``last.pt`` every ``checkpoint_every`` steps and when it stops, so
+    this is a run killed (SIGKILL, out of memory) during start-up or its first evaluation.
+    ``train --resume`` refuses it (no checkpoint), a plain ``train`` its ``config.yaml``.
+    Planners have no checkpoints: ``baseline`` simply runs again and rewrites its files.
+    """
+    last = Path(spec.run_dir) / "checkpoints" / "last.pt"
+    return not spec.is_planner and state == "resume" and not last.is_file()
+
+
+def _move_aside(run_dir: Path) -> Path:
+    """Move what a run left into ``.<name>.incomplete-<n>/`` beside it; returns that folder.
+
+    The leading dot keeps it out of ``find_runs`` (so it never counts as a seed of the
+    results). The lock file stays: it is the one we hold, and a new one in its place
+    would let another sweep in.
+    """
+    n = 1
+    while (aside := run_dir.with_name(f".{run_dir.name}.incomplete-{n}")).exists():
+        n += 1
+    aside.mkdir()
+    for entry in run_dir.iterdir():
+        if entry.name != LOCK_NAME:
+            entry.rename(aside / entry.name)
+    return aside
+
+
+def _default_signals() -> None:
+    """In the run's process, between fork and exec: SIGINT and SIGTERM back to defaults.
+
+    An ignored signal stays ignored across exec (pool workers ignore SIGINT, and so does a
+    job a shell script starts with ``&``), and Python then installs no Ctrl-C handler: the
+    run would miss the sweep's stop request until the trainer's own handler is up, and a
+    planner would miss it for good. Handlers, unlike SIG_IGN, are reset by exec anyway.
+    The signal mask is inherited too, and a Ray worker blocks SIGINT: unblock both.
+    Only plain signal calls here: this runs in a fork of a process that may have threads.
+    """
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    for sig in sigs:
+        signal.signal(sig, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, sigs)
+
+
 def run_one(spec: RunSpec) -> str:
     """Train (or evaluate a planner for) one run; returns its final ``status.json`` state.
 
     Shells out to ``python -m agvmarl.cli train …`` so each run has its own process (torch
-    state, memory) wherever it executes; the output goes to ``RUN/sweep.log``.
+    state, memory) wherever it executes; the output goes to ``RUN/sweep.log``. Returns
+    ``SKIPPED`` when another sweep finished the run since it was planned.
     """
     if _stopping:  # a run queued in a worker after the sweep was stopped
         raise KeyboardInterrupt
     run_dir = Path(spec.run_dir)
-    argv = _command_argv(spec)
     env = dict(os.environ)
     if spec.threads:
         for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
             env.setdefault(var, str(spec.threads))
-    with _run_lock(run_dir):
+    with _run_lock(run_dir) as lock_fd:
+        # The plan may be stale: another sweep may have started or finished this run since.
+        # Only now, under the lock, is the state certain to stay as read.
+        state = run_state(run_dir)
+        if state == "finished":
+            return SKIPPED
+        if _never_checkpointed(spec, state):
+            aside = _move_aside(run_dir)
+            print(
+                f"agvmarl: warning: {spec.name}: stopped before its first checkpoint; "
+                f"moved to {aside} and starting it again",
+                file=sys.stderr,
+                flush=True,
+            )
+            state = "new"
+        spec = replace(spec, resume=state == "resume")
+        argv = _command_argv(spec)
         log_path = run_dir / "sweep.log"
         with log_path.open("a") as log:
             log.write(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} agvmarl {' '.join(argv)}\n")
             log.flush()
-            # Its own session: a Ctrl-C reaches the run only through us, exactly once.
+            # Its own session: a Ctrl-C reaches the run only through us, exactly once. It
+            # inherits the lock (pass_fds), so the lock lasts while the run does.
             proc = subprocess.Popen(
                 [sys.executable, "-m", "agvmarl.cli", *argv],
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 env=env,
                 start_new_session=True,
+                pass_fds=(lock_fd,),
+                preexec_fn=_default_signals,
             )
             try:
-                proc.wait()
+                # Polled, not proc.wait(): Ray's cancel raises KeyboardInterrupt only when
+                # Python code runs, and a blocking wait would never let it in.
+                while proc.poll() is None:
+                    time.sleep(0.2)
             except KeyboardInterrupt:
                 _stop_child(proc)
                 raise
@@ -444,12 +527,17 @@ def run_one(spec: RunSpec) -> str:
 # Seconds a stopped run gets to finish its training step and write its checkpoint.
 STOP_GRACE_S = 600.0
 
+# What stops a sweep: Ctrl-C, `kill` or a scheduler, and a closed terminal or ssh session.
+STOP_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
+
 
 def _stop_child(proc: subprocess.Popen[bytes]) -> None:
     """Ask a run to stop like Ctrl-C does (it checkpoints) and wait for it to exit."""
     old = {}
     if threading.current_thread() is threading.main_thread():  # e.g. not in a Ray task thread
-        old = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+        old = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS}
     try:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
@@ -477,22 +565,29 @@ def _worker_stop(signum: int, frame: Any) -> None:
 
 
 def _worker_init() -> None:
-    """Pool workers leave the terminal's Ctrl-C to the parent, which sends SIGTERM."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, _worker_stop)
+    """Pool workers leave the terminal's Ctrl-C and hang-up to the parent, which sends
+    SIGTERM (the runs themselves get default signals back, see _default_signals)."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, _worker_stop if sig == signal.SIGTERM else signal.SIG_IGN)
 
 
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
-    """Treat SIGTERM (``kill``, a scheduler) like Ctrl-C while the sweep runs."""
+    """Treat SIGTERM (``kill``, a scheduler) and SIGHUP (a closed terminal or ssh session)
+    like Ctrl-C while the sweep runs. A SIGHUP ignored on purpose (``nohup``) stays so."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    sigs = [signal.SIGTERM]
+    hup = getattr(signal, "SIGHUP", None)
+    if hup is not None and signal.getsignal(hup) is not signal.SIG_IGN:
+        sigs.append(hup)
+    old = {sig: signal.signal(sig, _raise_interrupt) for sig in sigs}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 # ---------------------------------------------------------------------------- many runs
@@ -511,6 +606,14 @@ class SweepReport:
 
 def _call(run_fn: RunFn, spec: RunSpec) -> str:
     return run_fn(spec)
+
+
+def _failure(exc: BaseException) -> str:
+    """How a failed run is reported, the same for every backend: our own errors are
+    one-line messages already; anything else (a bug) is named by its type."""
+    if isinstance(exc, AgvmarlError):
+        return str(exc)
+    return f"{type(exc).__name__}: {exc}"
 
 
 def run_sweep(
@@ -545,6 +648,10 @@ def run_sweep(
     def done(spec: RunSpec, state: str | None, error: str | None) -> None:
         nonlocal count
         count += 1
+        if state == SKIPPED:
+            report.skipped.append(spec)
+            say(f"[{count}/{total}] {spec.name}: skipped (another sweep finished it)")
+            return
         minutes = (time.monotonic() - start[spec.run_dir]) / 60
         # A queued run's clock starts with the sweep: prefer the run's own wall time.
         wall = read_status(spec.run_dir).get("wall_time_s")
@@ -569,8 +676,8 @@ def run_sweep(
             start[spec.run_dir] = time.monotonic()
             try:
                 state = run_fn(spec)
-            except (AgvmarlError, OSError, subprocess.SubprocessError) as exc:
-                done(spec, None, str(exc))
+            except Exception as exc:  # as in the pool and on Ray: that run failed, go on
+                done(spec, None, _failure(exc))
             else:
                 done(spec, state, None)
     else:
@@ -599,7 +706,7 @@ def _run_pool(
                 try:
                     done(spec, fut.result(), None)
                 except Exception as exc:  # a worker's failure is that run's failure
-                    done(spec, None, f"{type(exc).__name__}: {exc}")
+                    done(spec, None, _failure(exc))
     except KeyboardInterrupt:
         # Each worker stops its run (which checkpoints) and exits; wait for all of them,
         # so nothing keeps training after the sweep says it stopped.
@@ -627,26 +734,61 @@ def _run_ray(
         raise AgvmarlError("--backend ray needs Ray: pip install 'agvmarl[ray]'") from exc
     started = False
     if not ray.is_initialized():
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        # ray.init makes SIGTERM exit at once; the sweep's own handler stops the runs first.
+        with _keep_signal_handlers():
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         started = True
     try:
         task = ray.remote(num_cpus=cpus_per_run, max_retries=0)(_call)
         pending = {task.remote(run_fn, spec): spec for spec in todo}
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            for ref in ready:
-                spec = pending.pop(ref)
-                try:
-                    done(spec, ray.get(ref), None)
-                except Exception as exc:  # RayTaskError wraps the run's own error
-                    cause = getattr(exc, "cause", None) or exc
-                    done(spec, None, f"{type(cause).__name__}: {cause}")
+        try:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    spec = pending.pop(ref)
+                    try:
+                        done(spec, ray.get(ref), None)
+                    except Exception as exc:  # RayTaskError wraps the run's own error
+                        done(spec, None, _failure(getattr(exc, "cause", None) or exc))
+        except KeyboardInterrupt:
+            _cancel_ray(ray, list(pending))
+            raise
     finally:
         if started:
             ray.shutdown()
+
+
+@contextlib.contextmanager
+def _keep_signal_handlers() -> Iterator[None]:
+    """Put back the Python handlers of STOP_SIGNALS that the block replaced."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            if handler is not None:  # None: set outside Python, cannot be put back
+                signal.signal(sig, handler)
+
+
+def _cancel_ray(ray: Any, refs: list[Any]) -> None:
+    """Stop Ray tasks the way pool workers stop, before ``ray.shutdown`` kills them.
+
+    A non-forced cancel raises KeyboardInterrupt in a running task, so ``run_one`` stops
+    its run (which checkpoints); a queued task just never starts. Then wait for them, as
+    long as a stopped run may take: a worker killed by the shutdown stops nothing cleanly
+    (its run dies or trains on), so no checkpoint is written and ``status.json`` says running.
+    """
+    for ref in refs:
+        with contextlib.suppress(Exception):  # finished meanwhile, or already gone
+            ray.cancel(ref, force=False)
+    if refs:
+        ray.wait(refs, num_returns=len(refs), timeout=STOP_GRACE_S + 30)
 
 
 # ---------------------------------------------------------------------------- manifest

@@ -1,7 +1,11 @@
 import argparse
+import contextlib
 import json
+import re
 import subprocess
 import sys
+import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -9,7 +13,7 @@ import pytest
 from agvmarl.errors import AgvmarlError, ConfigError, LayoutError
 from agvmarl.experiments import sweep
 from agvmarl.experiments.runs import find_runs, read_metrics
-from agvmarl.experiments.synthetic import synthetic_run_fn
+from agvmarl.experiments.synthetic import synthetic_run_fn, write_synthetic_run
 
 TINY = ("total_steps=300", "eval_every=100")
 
@@ -32,6 +36,19 @@ def test_seeds_and_lists():
     assert sweep.parse_list(" qmix , iql", "algos") == ["qmix", "iql"]
     with pytest.raises(ConfigError):
         sweep.parse_list(",", "algos")
+
+
+def test_seed_errors_keep_their_own_message():
+    # ConfigError is a ValueError: the generic message must not swallow the specific ones.
+    for bad, message in (
+        ("0", "need at least one seed"),
+        ("1,1", "names something twice"),
+        ("", "empty list"),
+        ("a", "not a count, a list or a range"),
+        ("1,0-2", "repeats a seed"),
+    ):
+        with pytest.raises(ConfigError, match=message):
+            sweep.parse_seeds(bad)
 
 
 def test_grid_layout(tmp_path):
@@ -97,6 +114,19 @@ def test_a_failed_run_does_not_stop_the_others(tmp_path):
     report = sweep.run_sweep(grid(tmp_path), flaky, log=None)
     assert len(report.ran) == 3 and [s.name for s, _ in report.failed] == ["small/iql/seed0"]
     assert report.failed[0][1] == "boom" and not report.ok
+
+
+def test_an_unexpected_error_fails_only_its_run_with_one_worker(tmp_path):
+    # The pool and Ray report any exception as that run's failure; so must --workers 1.
+    def buggy(spec):
+        if spec.algo == "iql" and spec.seed == 0:
+            raise KeyError("epsilon")
+        return synthetic_run_fn(spec)
+
+    report = sweep.run_sweep(grid(tmp_path), buggy, log=None)
+    assert len(report.ran) == 3
+    assert report.failed == [(report.failed[0][0], "KeyError: 'epsilon'")]
+    assert report.failed[0][0].name == "small/iql/seed0"
 
 
 def test_manifest_refuses_to_mix_configurations(tmp_path):
@@ -198,6 +228,82 @@ def test_a_run_is_never_run_twice_at_once(tmp_path, monkeypatch):
         sweep.run_one(spec)
 
 
+def _fake_command(monkeypatch):
+    """Make run_one run a one-step `agvmarl simulate` and record the specs it builds."""
+    seen = []
+
+    def argv(spec):
+        seen.append(spec)
+        return ["simulate", "--episodes", "1", "--set", "max_steps=2"]
+
+    monkeypatch.setattr(sweep, "_command_argv", argv)
+    return seen
+
+
+def test_run_one_rereads_the_run_state_under_the_lock(tmp_path, monkeypatch):
+    seen = _fake_command(monkeypatch)
+    specs = grid(tmp_path, algos=("qmix",), seeds=2)
+    todo, _ = sweep.plan(specs)
+    assert [s.resume for s in todo] == [False, False]
+    # Meanwhile another sweep finished seed 0 and started (then stopped) seed 1.
+    write_synthetic_run(todo[0].run_dir, "qmix", "small", 0, 300, 100)
+    write_synthetic_run(todo[1].run_dir, "qmix", "small", 1, 300, 100, stop_after=1)
+    (Path(todo[1].run_dir) / "checkpoints").mkdir()
+    (Path(todo[1].run_dir) / "checkpoints" / "last.pt").write_bytes(b"")
+
+    assert sweep.run_one(todo[0]) == sweep.SKIPPED  # not `train` again: it would refuse
+    assert seen == [] and not (Path(todo[0].run_dir) / "sweep.log").exists()
+    sweep.run_one(todo[1])
+    assert [s.resume for s in seen] == [True]
+
+    report = sweep.run_sweep(todo[:1], sweep.run_one, log=None)
+    assert report.ok and report.ran == [] and report.skipped == todo[:1]
+
+
+def test_a_learner_run_without_a_checkpoint_is_moved_aside(tmp_path, monkeypatch, capsys):
+    seen = _fake_command(monkeypatch)
+    (learner,) = grid(tmp_path, algos=("qmix",), seeds=1)
+    (planner,) = grid(tmp_path, algos=("planner:pibt",), seeds=1)
+    run = Path(learner.run_dir)
+    for attempt in (1, 2):  # e.g. killed twice during its first evaluation
+        run.mkdir(parents=True, exist_ok=True)
+        (run / "config.yaml").write_text(f"attempt: {attempt}\n")
+        (run / "status.json").write_text('{"state": "running"}')
+        (spec,), _ = sweep.plan([learner])
+        assert spec.resume  # what the plan says; run_one knows better
+        sweep.run_one(spec)
+        assert seen[-1].resume is False
+        aside = run.parent / f".seed0.incomplete-{attempt}"
+        assert (aside / "config.yaml").read_text() == f"attempt: {attempt}\n"
+        assert (aside / "status.json").is_file() and not (run / "config.yaml").exists()
+        assert sorted(p.name for p in run.iterdir()) == [".sweep.lock", "sweep.log"]
+        assert f"moved to {aside}" in capsys.readouterr().err
+    # A planner has no checkpoints: `baseline` runs again over what it left.
+    Path(planner.run_dir).mkdir(parents=True)
+    (Path(planner.run_dir) / "config.yaml").write_text("planner: pibt\n")
+    sweep.run_one(replace(planner, resume=True))
+    assert seen[-1].resume is True and (Path(planner.run_dir) / "config.yaml").is_file()
+    assert not list(Path(planner.run_dir).parent.glob(".*incomplete*"))
+
+
+def test_a_train_run_killed_before_its_first_checkpoint_is_trained_again(tmp_path):
+    # What a trainer killed during start-up leaves: its config and "running", no last.pt.
+    run = tmp_path / "runs" / "small" / "qmix" / "seed0"
+    run.mkdir(parents=True)
+    (run / "config.yaml").write_text("algo: qmix\n")
+    (run / "status.json").write_text('{"state": "running"}')
+    cmd = [sys.executable, "-m", "agvmarl.cli", "sweep", "--out", str(tmp_path)]
+    cmd += ["--algos", "qmix", "--layouts", "small", "--seeds", "1"]
+    for text in ENDLESS[:-1] + ("total_steps=3",):
+        cmd += ["--set", text]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "stopped before its first checkpoint" in proc.stderr
+    assert json.loads((run / "status.json").read_text())["state"] == "finished"
+    assert (run.parent / ".seed0.incomplete-1" / "config.yaml").read_text() == "algo: qmix\n"
+    assert [r.path for r in find_runs(tmp_path)] == [run]  # the old one is no seed of its own
+
+
 def test_missing_learners_is_one_clear_error(monkeypatch, tmp_path):
     real = sweep.importlib.util.find_spec
     monkeypatch.setattr(
@@ -291,8 +397,9 @@ ENDLESS = (
 )
 
 
-def _processes_mentioning(text):
-    found = []
+def _pids_mentioning(text):
+    """``{pid: command line}`` of the live processes whose command line holds ``text``."""
+    found = {}
     for proc in Path("/proc").iterdir():
         if proc.name.isdigit():
             try:
@@ -300,17 +407,69 @@ def _processes_mentioning(text):
             except OSError:
                 continue
             if text in cmdline:
-                found.append(cmdline)
+                found[int(proc.name)] = cmdline
     return found
 
 
+def _processes_mentioning(text):
+    return list(_pids_mentioning(text).values())
+
+
+def _kill_all_mentioning(text):
+    """Clean-up: SIGKILL whatever a failed test left running (our own runs only)."""
+    import os
+    import signal
+
+    for pid in _pids_mentioning(text):
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _sigint_disposition(pid):
+    """``"caught"``, ``"ignored"`` or ``"default"``: how process ``pid`` takes SIGINT."""
+    import signal
+
+    masks = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        key, _, value = line.partition(":")
+        masks[key] = int(value, 16) if key in ("SigIgn", "SigCgt") else None
+    bit = 1 << (signal.SIGINT - 1)
+    if masks["SigCgt"] & bit:
+        return "caught"
+    return "ignored" if masks["SigIgn"] & bit else "default"
+
+
+def _wait_for_planner_runs(tmp_path, proc, count, timeout=120):
+    """PIDs of ``count`` `agvmarl baseline` runs of the sweep ``proc``, once each is past
+    Python's start-up (its SIGINT no longer at the default) and so can take a Ctrl-C."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        assert proc.poll() is None, proc.stdout.read()
+        runs = {
+            pid: cmd for pid, cmd in _pids_mentioning(str(tmp_path)).items() if " baseline " in cmd
+        }
+        with contextlib.suppress(OSError):  # one may exit between listing and reading
+            if len(runs) == count and all(_sigint_disposition(p) != "default" for p in runs):
+                return list(runs)
+        time.sleep(0.1)
+    raise AssertionError(f"the planner runs did not start: {_processes_mentioning(str(tmp_path))}")
+
+
+# A planner run that would go on for hours.
+LONG_PLANNER = ["--algos", "planner:pibt", "--layouts", "small", "--set", "env.max_steps=10000000"]
+
+
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc to find left-over runs")
-def test_sigterm_stops_every_run_with_a_checkpoint_and_leaves_nothing_running(tmp_path):
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_sigterm_stops_every_run_with_a_checkpoint_and_leaves_nothing_running(tmp_path, backend):
     import signal
     import time
 
+    if backend == "ray":
+        pytest.importorskip("ray", reason="ray is not installed (pip install 'agvmarl[ray]')")
     cmd = [sys.executable, "-m", "agvmarl.cli", "sweep", "--out", str(tmp_path)]
     cmd += ["--algos", "qmix", "--layouts", "small", "--seeds", "2", "--workers", "2"]
+    cmd += ["--backend", backend]
     for text in ENDLESS:
         cmd += ["--set", text]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -326,12 +485,74 @@ def test_sigterm_stops_every_run_with_a_checkpoint_and_leaves_nothing_running(tm
         output, _ = proc.communicate(timeout=180)
     finally:
         proc.kill()
+        left = _processes_mentioning(str(tmp_path))
+        _kill_all_mentioning(str(tmp_path))
     assert proc.returncode == 130, output
     for run in runs:
         status = json.loads((run / "status.json").read_text())
         assert status["state"] == "interrupted", (run, status)
         assert status["training_step"] > 0
-    assert _processes_mentioning(str(tmp_path)) == []
+    assert left == []
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc for the runs' signals")
+@pytest.mark.parametrize("how", ["SIGTERM to the sweep", "SIGHUP to its process group"])
+def test_stopping_pool_workers_stops_their_planner_runs_at_once(tmp_path, how):
+    # Pool workers ignore SIGINT; their runs must not, or a planner (which has no handler
+    # of its own) would ignore the stop request and be killed after STOP_GRACE_S.
+    import os
+    import signal
+
+    cmd = [sys.executable, "-m", "agvmarl.cli", "sweep", "--out", str(tmp_path), *LONG_PLANNER]
+    cmd += ["--seeds", "2", "--workers", "2"]
+    # Its own process group, as a job of a terminal's shell (which a hang-up reaches).
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+    )
+    try:
+        pids = _wait_for_planner_runs(tmp_path, proc, 2)
+        assert {_sigint_disposition(pid) for pid in pids} == {"caught"}
+        t0 = time.time()
+        if how.startswith("SIGTERM"):
+            proc.send_signal(signal.SIGTERM)
+        else:
+            os.killpg(proc.pid, signal.SIGHUP)
+        output, _ = proc.communicate(timeout=120)
+        seconds = time.time() - t0
+    finally:
+        proc.kill()
+        left = _processes_mentioning(str(tmp_path))
+        _kill_all_mentioning(str(tmp_path))
+    assert proc.returncode == 130, output
+    assert seconds < 60 and left == []
+    for seed in (0, 1):  # each run stopped on the sweep's SIGINT, not on a SIGKILL
+        log = tmp_path / "runs" / "small" / "planner-pibt" / f"seed{seed}" / "sweep.log"
+        assert re.search("agvmarl: interrupted|KeyboardInterrupt", log.read_text())
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc to find the run")
+def test_the_run_lock_outlives_a_killed_sweep(tmp_path):
+    import signal
+
+    cmd = [sys.executable, "-m", "agvmarl.cli", "sweep", "--out", str(tmp_path), *LONG_PLANNER]
+    proc = subprocess.Popen(cmd + ["--seeds", "1"], stdout=subprocess.PIPE, text=True)
+    run = tmp_path / "runs" / "small" / "planner-pibt" / "seed0"
+    try:
+        (pid,) = _wait_for_planner_runs(tmp_path, proc, 1)
+        proc.send_signal(signal.SIGKILL)  # no clean-up at all, as after an OOM kill
+        proc.wait(timeout=30)
+        assert _pids_mentioning(str(tmp_path)).keys() == {pid}  # the run trains on...
+        # ... and keeps its run directory locked
+        with pytest.raises(AgvmarlError, match="another process"), sweep._run_lock(run):
+            pass
+    finally:
+        _kill_all_mentioning(str(tmp_path))
+    for _ in range(100):  # the lock goes with the run's last process
+        if not _pids_mentioning(str(tmp_path)):
+            break
+        time.sleep(0.1)
+    with sweep._run_lock(run):
+        pass
 
 
 def test_bad_set_keys_fail_before_any_run_starts(tmp_path):
