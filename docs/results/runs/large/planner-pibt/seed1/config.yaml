@@ -3,6 +3,9 @@ planner_options: {}
 layout: large
 seed: 1
 episodes: 20
+episode_seeds:
+- 20
+- 39
 env:
   n_agents: null
   station_capacity: null

@@ -3,6 +3,9 @@ planner_options: {}
 layout: small
 seed: 2
 episodes: 20
+episode_seeds:
+- 40
+- 59
 env:
   n_agents: null
   station_capacity: null

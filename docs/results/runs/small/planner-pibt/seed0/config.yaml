@@ -3,6 +3,9 @@ planner_options: {}
 layout: small
 seed: 0
 episodes: 20
+episode_seeds:
+- 0
+- 19
 env:
   n_agents: null
   station_capacity: null

@@ -3,6 +3,9 @@ planner_options: {}
 layout: small
 seed: 3
 episodes: 20
+episode_seeds:
+- 60
+- 79
 env:
   n_agents: null
   station_capacity: null

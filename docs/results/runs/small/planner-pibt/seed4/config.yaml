@@ -3,6 +3,9 @@ planner_options: {}
 layout: small
 seed: 4
 episodes: 20
+episode_seeds:
+- 80
+- 99
 env:
   n_agents: null
   station_capacity: null
