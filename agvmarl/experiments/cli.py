@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -344,6 +345,17 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     except AgvmarlError as exc:
         print(f"agvmarl: warning: no heat map / replay: {exc}", file=sys.stderr)
         status = status or 1
+    if len(layouts) > 1:  # beyond the paper: every trained run on every layout of the grid
+        try:
+            _write_transfer(
+                [out / "runs"],
+                layouts,
+                [a.split(":", 1)[1] for a in algos if a.startswith("planner:")],
+                out / "tables" / "transfer.md",
+            )
+        except AgvmarlError as exc:
+            print(f"agvmarl: warning: no transfer table: {exc}", file=sys.stderr)
+            status = status or 1
     html_path, md_path = write_report(out)  # also draws the curves and tables
     print(f"wrote {out / 'figures'}/curves_*, {out / 'tables'}/final.*")
     print(f"wrote {html_path}\nwrote {md_path}")
@@ -407,6 +419,34 @@ def cmd_heatmap(args: argparse.Namespace) -> int:
 
 def cmd_transfer(args: argparse.Namespace) -> int:
     from agvmarl.experiments.sweep import parse_list
+
+    if args.episodes < 1 or (args.steps is not None and args.steps < 1):
+        raise ConfigError("--episodes and --steps must be >= 1")
+    layouts = parse_list(args.layouts, "layouts")
+    _write_transfer(
+        args.sources,
+        layouts,
+        args.planner,
+        Path(args.out),
+        args.episodes,
+        args.seed,
+        args.steps,
+        args.device,
+    )
+    return 0
+
+
+def _write_transfer(
+    sources: Sequence[str | Path],
+    layouts: Sequence[str],
+    planners: Sequence[str],
+    out: Path,
+    episodes: int = 10,
+    seed: int = 0,
+    steps: int | None = None,
+    device: str = "cpu",
+) -> None:
+    """Play every finished learner run under ``sources`` on ``layouts``; write the table."""
     from agvmarl.experiments.transfer import (
         evaluate_transfer,
         learner_runs,
@@ -414,12 +454,9 @@ def cmd_transfer(args: argparse.Namespace) -> int:
         write_transfer_csv,
     )
 
-    if args.episodes < 1 or (args.steps is not None and args.steps < 1):
-        raise ConfigError("--episodes and --steps must be >= 1")
-    layouts = parse_list(args.layouts, "layouts")
-    runs = learner_runs(args.sources)
+    runs = learner_runs(sources)
     if not runs:
-        raise AgvmarlError(f"no learner runs in {', '.join(args.sources)}")
+        raise AgvmarlError(f"no finished learner runs in {', '.join(map(str, sources))}")
 
     def show(cell: Any) -> None:
         print(
@@ -427,15 +464,11 @@ def cmd_transfer(args: argparse.Namespace) -> int:
             f"{cell.metrics.get('deliveries', float('nan')):.1f} deliveries  [{cell.source}]"
         )
 
-    cells = evaluate_transfer(
-        runs, layouts, args.planner, args.episodes, args.seed, args.steps, args.device, show
-    )
-    out = Path(args.out)
+    cells = evaluate_transfer(runs, layouts, planners, episodes, seed, steps, device, show)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(transfer_markdown(cells))
     csv_path = write_transfer_csv(cells, out.with_suffix(".csv"))
     print(f"wrote {out}\nwrote {csv_path}")
-    return 0
 
 
 def cmd_watch(args: argparse.Namespace) -> int:

@@ -51,14 +51,16 @@ class Cell:
         return self.trained_on == self.evaluated_on
 
 
-def learner_runs(paths: Sequence[str | Path]) -> list[Run]:
+def learner_runs(paths: Sequence[str | Path], finished_only: bool = True) -> list[Run]:
     """The learner runs (not planners) in ``paths``: run directories or results folders,
-    each folder's runs in layout, algorithm, seed order; a run named twice is taken once."""
+    each folder's runs in layout, algorithm, seed order; a run named twice is taken once.
+    Runs still training or stopped early are left out unless ``finished_only`` is False."""
     found: dict[Path, Run] = {}
     for path in paths:
         for run in find_runs(path):
-            if not run.is_planner:
-                found.setdefault(run.path.resolve(), run)
+            if run.is_planner or (finished_only and run.unfinished):
+                continue
+            found.setdefault(run.path.resolve(), run)
     return list(found.values())
 
 

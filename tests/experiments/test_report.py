@@ -107,3 +107,20 @@ def test_report_shows_a_transfer_table_when_there_is_one(results_dir, tmp_path):
     assert section.count("<table class='t'>") == 2 and section.count("<th>large</th>") == 2
     assert "<td><b>11.00 ± 12.71</b></td>" in section  # in-domain: 2 runs, t_{0.975,1}
     assert "## Transfer to other layouts" in md_path.read_text()
+
+
+def test_reproduce_on_two_layouts_adds_the_transfer_table(tmp_path, monkeypatch, capsys):
+    from agvmarl.experiments import cli as experiments_cli
+
+    # The paper's grid shrunk to one seed of two learners and a planner, synthetic runs.
+    grid = (["qmix-local", "iql", "planner:greedy"], ["small", "large"], [0], "paper")
+    monkeypatch.setattr(experiments_cli, "paper_grid", lambda *a, **k: grid)
+    out = tmp_path / "paper"
+    assert main(["reproduce", "--synthetic", "--out", str(out), "--set", "env.max_steps=30"]) == 0
+    table = (out / "tables" / "transfer.md").read_text()
+    assert "| algorithm | trained on | runs | small | large |" in table
+    for row in ("| qmix-local | small | 1 |", "| iql | large | 1 |", "| planner:greedy | – |"):
+        assert row in table
+    with (out / "tables" / "transfer.csv").open() as fh:
+        assert sum(1 for _ in fh) == 1 + 4 * 2 + 2  # header, 4 runs x 2 layouts, planner x 2
+    assert "Transfer to other layouts" in (out / "report.html").read_text()

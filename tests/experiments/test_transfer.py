@@ -102,7 +102,7 @@ def test_planner_runs_are_not_transfer_sources(tmp_path, capsys):
     assert transfer.learner_runs([tmp_path]) == []
     capsys.readouterr()
     assert main(["transfer", str(tmp_path), "--layouts", "small"]) == 2
-    assert "no learner runs in" in capsys.readouterr().err
+    assert "no finished learner runs in" in capsys.readouterr().err
 
 
 def test_layout_show_and_generate(tmp_path, capsys):
