@@ -94,7 +94,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--planner", action="append", default=[], metavar="NAME", help="reference planner"
     )
     p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0, help="episodes use seeds SEED, SEED+1, …")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="episodes use seeds SEED, SEED+1, … (default 999000000: no run trained on them)",
+    )
     p.add_argument("--steps", type=int, default=None, help="episode length (default: the run's)")
     p.add_argument("--device", default="cpu", help="torch device for learned policies")
     p.add_argument("--out", default="transfer.md", help="Markdown table (the CSV goes beside it)")
@@ -442,12 +447,13 @@ def _write_transfer(
     planners: Sequence[str],
     out: Path,
     episodes: int = 10,
-    seed: int = 0,
+    seed: int | None = None,
     steps: int | None = None,
     device: str = "cpu",
 ) -> None:
     """Play every finished learner run under ``sources`` on ``layouts``; write the table."""
     from agvmarl.experiments.transfer import (
+        TRANSFER_SEED,
         evaluate_transfer,
         learner_runs,
         transfer_markdown,
@@ -464,7 +470,8 @@ def _write_transfer(
             f"{cell.metrics.get('deliveries', float('nan')):.1f} deliveries  [{cell.source}]"
         )
 
-    cells = evaluate_transfer(runs, layouts, planners, episodes, seed, steps, device, show)
+    first = TRANSFER_SEED if seed is None else seed
+    cells = evaluate_transfer(runs, layouts, planners, episodes, first, steps, device, show)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(transfer_markdown(cells))
     csv_path = write_transfer_csv(cells, out.with_suffix(".csv"))

@@ -33,6 +33,9 @@ from agvmarl.policy import run_episodes
 from agvmarl.sim.layout import load_layout
 
 TRANSFER_METRICS = ("deliveries", "avg_path_length")
+# First episode seed: far above the learners' training seeds (run seed K trains on seeds
+# K·10⁷ + 0, 1, …; docs/learners.md), so no run has seen these episodes, on any layout.
+TRANSFER_SEED = 999_000_000
 
 
 @dataclass
@@ -69,7 +72,7 @@ def evaluate_transfer(
     layouts: Sequence[str],
     planners: Sequence[str] = (),
     episodes: int = 10,
-    seed: int = 0,
+    seed: int = TRANSFER_SEED,
     steps: int | None = None,
     device: str = "cpu",
     progress: Callable[[Cell], None] | None = None,

@@ -67,7 +67,8 @@ def test_every_run_plays_every_layout_the_same_episodes(results):
     assert [c.in_domain for c in cells[:2]] == [True, False]
     # The transfer cell is exactly the run's policy in the other warehouse, same seeds.
     source = from_run(runs[0].path)
-    direct = run_episodes(source.policy, str(other), 2, 0, WarehouseConfig(max_steps=80))
+    first = transfer.TRANSFER_SEED  # no run trained on these episodes
+    direct = run_episodes(source.policy, str(other), 2, first, WarehouseConfig(max_steps=80))
     assert cells[1].metrics == pytest.approx(direct.mean(), nan_ok=True)
     assert cells[-1].metrics["deliveries"] > 0  # long enough for the planner to deliver
     assert all(c.metrics["collisions"] == 0 for c in cells)
