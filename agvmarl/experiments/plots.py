@@ -446,25 +446,38 @@ def _draw_panel(
     bound: Mapping[str, float],
     smooth: int,
     confidence: float,
-) -> None:
+    label_n: bool = True,
+) -> dict[str, int]:
+    """Draw one metric of one layout; returns the number of seeds of each learner.
+
+    ``label_n`` puts that number into the legend labels (one layout per figure); a figure
+    of several layouts names it in each row's title instead, so the legend stays one
+    entry per algorithm.
+    """
     from matplotlib.ticker import FuncFormatter, MaxNLocator
 
     learners = {a: rs for a, rs in by_algo.items() if not rs[0].is_planner}
     planners = {a: rs for a, rs in by_algo.items() if rs[0].is_planner}
     xmax = 0.0
-    band_vals = []
+    seeds: dict[str, int] = {}
+    limit_vals = []  # what the y-axis must show: means, late bands, reference lines
     for algo, group in learners.items():
         curve = aggregate(group, metric, confidence, smooth)
         if curve.steps.size == 0:
             continue
         colour = colours[algo]
-        n_max = int(curve.n.max())
-        ax.plot(curve.steps, curve.mean, color=colour, label=f"{algo} (n={n_max})", zorder=3)
+        seeds[algo] = int(curve.n.max())
+        label = f"{algo} (n={seeds[algo]})" if label_n else algo
+        ax.plot(curve.steps, curve.mean, color=colour, label=label, zorder=3)
         lower, upper = band(curve, metric)
         ax.fill_between(curve.steps, lower, upper, color=colour, alpha=0.2, linewidth=0, zorder=2)
         xmax = max(xmax, float(curve.steps[-1]))
-        late = curve.steps >= 0.25 * curve.steps[-1]  # the paper omits the front part
-        band_vals.append(np.concatenate([lower[late], upper[late]]))
+        # The bands of the first quarter (learning onset, few seeds: t is large) may leave
+        # the axes; the means never do. The paper's path-length panels omit that part.
+        late = curve.steps >= 0.25 * curve.steps[-1]
+        if metric != "avg_path_length":
+            limit_vals.append(curve.mean)
+        limit_vals.append(np.concatenate([lower[late], upper[late]]))
     for i, (algo, group) in enumerate(planners.items()):
         vals = [final_values(r, metric) for r in group]
         vals = [v for v in vals if math.isfinite(v)]
@@ -479,7 +492,7 @@ def _draw_panel(
             label=f"{algo.split(':', 1)[1]} (planner)",
             zorder=1,
         )
-        band_vals.append(np.array([level]))
+        limit_vals.append(np.array([level]))
     if metric in bound:
         ax.axhline(
             bound[metric],
@@ -489,22 +502,35 @@ def _draw_panel(
             label="throughput bound",
             zorder=1,
         )
-        band_vals.append(np.array([bound[metric]]))
-    # Like the paper's Fig. 4, leave out the early part of the path-length curves, whose large
-    # values would squash the rest.
-    if metric == "avg_path_length" and band_vals:
-        vals = np.concatenate(band_vals)
+        limit_vals.append(np.array([bound[metric]]))
+    if limit_vals:
+        vals = np.concatenate(limit_vals)
         vals = vals[np.isfinite(vals)]
         if vals.size:
             lo, hi = float(vals.min()), float(vals.max())
             pad = 0.06 * (hi - lo or abs(hi) or 1.0)
-            ax.set_ylim(max(0.0, lo - pad), hi + pad)  # a path is never shorter than 0
+            lo_lim, hi_lim = METRIC_RANGE.get(metric, (None, None))
+            lo, hi = lo - pad, hi + pad
+            ax.set_ylim(
+                lo if lo_lim is None else max(lo_lim, lo), hi if hi_lim is None else min(hi_lim, hi)
+            )
     if xmax > 0:
         ax.set_xlim(0, xmax)
     ax.xaxis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
     ax.xaxis.set_major_formatter(FuncFormatter(_step_formatter))
     ax.set_xlabel("training steps")
     ax.set_ylabel(METRIC_LABELS.get(metric, metric))
+    return seeds
+
+
+def _seeds_text(seeds: Mapping[str, int]) -> str:
+    """``"2 seeds"`` when every learner has the same number, else each one's."""
+    if not seeds:
+        return ""
+    if len(set(seeds.values())) == 1:
+        n = next(iter(seeds.values()))
+        return f"{n} seed{'s' if n != 1 else ''} each"
+    return "seeds: " + ", ".join(f"{a} {n}" for a, n in seeds.items())
 
 
 def _legend(fig: Any, axes: Sequence[Any]) -> None:
@@ -596,10 +622,15 @@ def plot_results(
             for row, (layout, by_algo) in enumerate(grouped.items()):
                 for col, metric in enumerate(metrics):
                     ax = axes[row, col]
-                    _draw_panel(ax, by_algo, metric, colours, bounds[layout], smooth, confidence)
+                    seeds = _draw_panel(
+                        ax, by_algo, metric, colours, bounds[layout], smooth, confidence, False
+                    )
                     if col == 0:
+                        note = _seeds_text(seeds)
                         ax.set_title(
-                            f"({chr(97 + row)}) {layout} layout", loc="left", fontweight="bold"
+                            f"({chr(97 + row)}) {layout} layout" + (f" ({note})" if note else ""),
+                            loc="left",
+                            fontweight="bold",
                         )
             _legend(fig, axes.ravel())
             save(fig, "curves")

@@ -189,3 +189,28 @@ def test_unfinished_runs_are_drawn_but_left_out_of_the_tables(tmp_path):
     # The curve still shows it where it got to: 4 seeds at step 10, 3 after step 20.
     curve = plots.aggregate(group_runs(find_runs(tmp_path))["small"]["iql"], "deliveries")
     assert curve.n[1] == 4 and curve.n[-1] == 3
+
+
+def test_y_axis_follows_the_means_not_the_early_bands(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = []
+    for seed, early in enumerate((0.0, 900.0)):  # two seeds far apart while learning starts
+        steps = range(0, 200, 10)
+        rows = [{"training_step": s, "deliveries": early if s < 30 else 100.0} for s in steps]
+        path = write_run(tmp_path / f"s{seed}", {"algo": "iql", "layout": "small"}, rows)
+        runs.append(read_run(path))
+    fig, ax = plt.subplots()
+    seeds = plots._draw_panel(ax, {"iql": runs}, "deliveries", {"iql": "C0"}, {}, 1, 0.95, False)
+    assert seeds == {"iql": 2}
+    low, high = ax.get_ylim()
+    # The means (450 at the start, then 100) are shown with a 6 % margin; the early band
+    # (450 ± 12.7 · 636 / √2, up to ~6200) is not.
+    assert (low, high) == pytest.approx((100 - 21, 450 + 21))
+    assert ax.get_legend_handles_labels()[1] == ["iql"]  # no "(n=2)": a row title says it
+    plt.close(fig)
+    assert plots._seeds_text({"a": 2, "b": 2}) == "2 seeds each"
+    assert plots._seeds_text({"a": 2, "b": 1}) == "seeds: a 2, b 1"
