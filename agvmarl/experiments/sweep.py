@@ -31,7 +31,7 @@ import yaml
 
 from agvmarl.config import parse_override
 from agvmarl.errors import AgvmarlError, ConfigError
-from agvmarl.experiments.runs import read_status
+from agvmarl.experiments.runs import layout_name, read_status
 from agvmarl.sim.layout import load_layout
 
 LEARNER_ALGOS = ("qmix-local", "qmix", "vdn", "iql")
@@ -244,7 +244,7 @@ def build_grid(
     root = Path(out).resolve()
     specs = []
     for layout in layouts:
-        lay_dir = Path(layout).stem if layout.endswith(".txt") else layout
+        lay_dir = layout_name(layout)  # the name plots and tables use
         for algo in algos:
             for seed in seeds:
                 run_dir = root / "runs" / lay_dir / algo_dirname(algo) / f"seed{seed}"
