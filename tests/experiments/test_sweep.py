@@ -547,12 +547,18 @@ def test_the_run_lock_outlives_a_killed_sweep(tmp_path):
             pass
     finally:
         _kill_all_mentioning(str(tmp_path))
-    for _ in range(100):  # the lock goes with the run's last process
-        if not _pids_mentioning(str(tmp_path)):
-            break
-        time.sleep(0.1)
-    with sweep._run_lock(run):
-        pass
+    # The lock goes with the run's last process: once that is gone (a killed process can
+    # take a moment to release its files on a busy machine), the lock can be taken again.
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            with sweep._run_lock(run):
+                break
+        except AgvmarlError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+    assert not _pids_mentioning(str(tmp_path))
 
 
 def test_bad_set_keys_fail_before_any_run_starts(tmp_path):
