@@ -3,6 +3,7 @@
 import csv
 
 import pytest
+from tiny import TINY as LEARNER_TINY
 
 from agvmarl.cli import main
 from agvmarl.experiments import transfer
@@ -12,28 +13,7 @@ from agvmarl.policy import run_episodes
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.layout import generate_layout
 
-TINY = {
-    "env": {"max_steps": 20},
-    "num_envs": 2,
-    "rollout_steps": 2,
-    "learning_starts": 2,
-    "batch_size": 4,
-    "chunk_len": 5,
-    "burn_in": 2,
-    "obs_channels": [4],
-    "obs_hidden": 16,
-    "rnn_hidden": 16,
-    "head_hidden": 16,
-    "state_channels": [4],
-    "state_embed": 16,
-    "mixing_embed": 8,
-    "hypernet_hidden": 16,
-    "total_steps": 4,
-    "eval_every": 2,
-    "eval_episodes": 2,
-    "eval_batch": 2,
-    "threads": 1,
-}
+TINY = {**LEARNER_TINY, "total_steps": 4}
 
 
 @pytest.fixture(scope="module")
