@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from agvmarl.experiments.learning import learning_markdown, learning_table, write_learning_csv
 from agvmarl.experiments.runs import (
     HIGHER_IS_BETTER,
     METRIC_LABELS,
@@ -27,6 +28,7 @@ from agvmarl.experiments.runs import (
     Run,
     algo_order,
     check_unique,
+    final_values,
     find_runs,
     group_runs,
     warehouse_config,
@@ -95,16 +97,6 @@ def aggregate(runs: Sequence[Run], metric: str, confidence: float = 0.95, smooth
     tvals = np.array([tq.get(k, np.nan) for k in n])
     half = np.where(n >= 2, tvals * sd / np.sqrt(np.maximum(n, 1)), np.nan)
     return Curve(grid, mean, half, n)
-
-
-def final_values(run: Run, metric: str, window: int = 5) -> float:
-    """A run's final performance: the mean of its last ``window`` evaluations (planners: all)."""
-    y = run.metrics.get(metric)
-    if y is None or y.size == 0:
-        return math.nan
-    tail = y if run.is_planner else y[-window:]
-    tail = tail[np.isfinite(tail)]
-    return float(tail.mean()) if tail.size else math.nan
 
 
 @dataclass
@@ -567,7 +559,8 @@ def plot_results(
     Writes ``curves_<layout>.<fmt>`` and ``curves.<fmt>`` to ``out_dir`` (default
     ``ROOT/figures``) and ``final.md``/``final.csv`` to ``tables_dir`` (``ROOT/tables``), with
     ``compare.md``/``compare.csv`` (every algorithm against ``reference``) where a layout has
-    ``reference`` runs.
+    ``reference`` runs, and ``learning.md``/``learning.csv`` (how fast and how steadily each
+    learner run learns, :mod:`agvmarl.experiments.learning`) where there are learner runs.
     Returns the files written.
     """
     import matplotlib
@@ -650,5 +643,14 @@ def plot_results(
         written.append(write_comparison_csv(comparisons, tables_dir / "compare.csv", metrics))
     else:  # no stale comparison from an earlier call may outlive its reference
         for name in ("compare.md", "compare.csv"):
+            (tables_dir / name).unlink(missing_ok=True)
+    learning = learning_table(complete, window=final_window, confidence=confidence)
+    if learning:
+        md = tables_dir / "learning.md"
+        md.write_text(learning_markdown(learning, window=final_window, note=note))
+        written.append(md)
+        written.append(write_learning_csv(learning, tables_dir / "learning.csv"))
+    else:  # planners only: no learning table, and none left from an earlier call
+        for name in ("learning.md", "learning.csv"):
             (tables_dir / name).unlink(missing_ok=True)
     return written

@@ -202,6 +202,13 @@ def write_report(
         h.append(f"<h2>{html.escape(title)}</h2>" + _md_table_to_html(compare_md))
         md += [f"## {title}", "", compare_md]
 
+    learning = tables / "learning.md"
+    if learning.is_file():
+        learning_md = learning.read_text()
+        title = "Learning speed and steadiness"
+        h.append(f"<h2>{title}</h2>" + _md_table_to_html(learning_md))
+        md += [f"## {title}", "", learning_md]
+
     heatmaps = sorted(figures.glob("heatmap*.png"))
     if heatmaps:
         h.append(

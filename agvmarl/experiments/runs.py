@@ -101,6 +101,16 @@ class Run:
         return bool(self.config.get("synthetic", False))
 
 
+def final_values(run: Run, metric: str, window: int = 5) -> float:
+    """A run's final performance: the mean of its last ``window`` evaluations (planners: all)."""
+    y = run.metrics.get(metric)
+    if y is None or y.size == 0:
+        return math.nan
+    tail = y if run.is_planner else y[-window:]
+    tail = tail[np.isfinite(tail)]
+    return float(tail.mean()) if tail.size else math.nan
+
+
 def read_status(run_dir: str | Path) -> dict[str, Any]:
     """``status.json`` of a run directory, or ``{}`` if it is missing or unreadable."""
     path = Path(run_dir) / "status.json"

@@ -27,6 +27,8 @@ def test_curves_and_tables_from_run_dirs(results_dir, tmp_path):
             "final.csv",
             "compare.md",
             "compare.csv",
+            "learning.md",
+            "learning.csv",
         ]
     )
     with Image.open(tmp_path / "fig" / "curves.png") as im:

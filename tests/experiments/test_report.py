@@ -20,6 +20,7 @@ def test_report_has_figures_tables_configs_and_versions(results_dir, tmp_path):
     assert (root / "figures" / "curves_large.svg").is_file()
     assert "<h2>Against qmix-local</h2>" in page and "iql − qmix-local" in page
     assert "## Against qmix-local" in md
+    assert "<h2>Learning speed and steadiness</h2>" in page and "## Learning speed" in md
     versions = software_versions()
     assert versions["python"].count(".") == 2 and "agvmarl" in versions
 

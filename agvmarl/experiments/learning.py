@@ -1,0 +1,224 @@
+"""How fast and how steadily each learner run learns: the other half of the paper's Fig. 4.
+
+The paper claims its algorithm "learns faster and more consistently" than IQL. The final
+table answers "how good in the end"; this table answers the rest, per run, on one metric
+(default: shelves delivered):
+
+- **speed**: the first training step at which the trailing mean of ``window`` evaluations
+  has covered ``fraction`` of the run's gain, from its first finite evaluation to its final
+  performance (:func:`~agvmarl.experiments.runs.final_values`). Measuring the gain rather
+  than a fraction of the final value works for metrics that fall (path length) or start
+  negative (reward) as well as for deliveries, which start near 0;
+- **steadiness**: the standard deviation of the metric over the evaluations from
+  ``late_from`` of the run's last training step on (its second half by default). Noise
+  between evaluations and any late drift both count;
+- the final values per seed, for "in every seed" statements.
+
+Over the seeds of one (layout, algorithm), speed and steadiness get a mean with a 95 %
+Student-t interval. Planners are not trained and are left out.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agvmarl.experiments.runs import METRIC_LABELS, Run, final_values, group_runs
+from agvmarl.experiments.stats import Summary, summarize
+
+
+@dataclass(frozen=True)
+class RunLearning:
+    """Speed and steadiness of one run on one metric.
+
+    Attributes:
+        run: the run.
+        final: its final performance (mean of its last ``window`` evaluations).
+        steps_to_fraction: first training step where the trailing mean has covered
+            ``fraction`` of the gain; NaN when the metric has no finite value.
+        late_sd: sd (ddof 1) of the late evaluations; NaN with fewer than two.
+        late_evals: how many evaluations count as late.
+    """
+
+    run: Run
+    final: float
+    steps_to_fraction: float
+    late_sd: float
+    late_evals: int
+
+
+def run_learning(
+    run: Run,
+    metric: str = "deliveries",
+    fraction: float = 0.9,
+    window: int = 5,
+    late_from: float = 0.5,
+) -> RunLearning:
+    """Speed and steadiness of ``run`` on ``metric`` (see the module docstring)."""
+    steps = run.metrics.get("training_step", np.empty(0))
+    y = run.metrics.get(metric, np.full(steps.shape, math.nan))
+    final = final_values(run, metric, window)
+    finite = np.isfinite(y)
+    if not finite.any() or not math.isfinite(final):
+        return RunLearning(run, final, math.nan, math.nan, 0)
+    start = float(y[finite][0])
+    threshold = start + fraction * (final - start)
+    direction = 1.0 if final >= start else -1.0
+    reached = math.nan
+    for i in range(y.size):
+        tail = y[max(0, i - window + 1) : i + 1]
+        tail = tail[np.isfinite(tail)]
+        if tail.size and direction * (float(tail.mean()) - threshold) >= 0.0:
+            reached = float(steps[i])
+            break
+    late = y[(steps >= late_from * steps[-1]) & finite]
+    late_sd = float(late.std(ddof=1)) if late.size > 1 else math.nan
+    return RunLearning(run, final, reached, late_sd, int(late.size))
+
+
+@dataclass
+class LearningRow:
+    """One (layout, algorithm) line: its runs sorted by seed, and summaries over them."""
+
+    layout: str
+    algo: str
+    runs: list[RunLearning]
+    speed: Summary
+    steadiness: Summary
+
+
+def learning_table(
+    runs: Sequence[Run],
+    metric: str = "deliveries",
+    fraction: float = 0.9,
+    window: int = 5,
+    late_from: float = 0.5,
+    confidence: float = 0.95,
+) -> list[LearningRow]:
+    """Per layout and learner algorithm: each run's :func:`run_learning` and their summary."""
+    rows = []
+    for layout, by_algo in group_runs(list(runs)).items():
+        for algo, group in by_algo.items():
+            if group[0].is_planner:
+                continue
+            ordered = sorted(group, key=lambda r: (r.seed is None, r.seed or 0, str(r.path)))
+            per_run = [run_learning(r, metric, fraction, window, late_from) for r in ordered]
+            rows.append(
+                LearningRow(
+                    layout,
+                    algo,
+                    per_run,
+                    summarize([p.steps_to_fraction for p in per_run], confidence),
+                    summarize([p.late_sd for p in per_run], confidence),
+                )
+            )
+    return rows
+
+
+def _num(value: float, digits: int) -> str:
+    return f"{value:.{digits}f}" if math.isfinite(value) else "–"
+
+
+def _mean_ci(s: Summary, digits: int) -> str:
+    if not math.isfinite(s.mean):
+        return "–"
+    return _num(s.mean, digits) + (
+        f" ± {_num(s.half_width, digits)}" if math.isfinite(s.half_width) else ""
+    )
+
+
+def learning_markdown(
+    rows: Sequence[LearningRow],
+    metric: str = "deliveries",
+    fraction: float = 0.9,
+    window: int = 5,
+    late_from: float = 0.5,
+    note: str = "",
+) -> str:
+    """The table as Markdown: speed and steadiness (mean ± 95 % CI, then per seed), finals."""
+    pct = f"{100 * fraction:g} %"
+    late_pct = f"{100 * late_from:g} %"
+    head = [
+        "layout",
+        "algorithm",
+        "seeds",
+        f"steps to {pct} (mean ± 95 % CI)",
+        "per seed",
+        "late sd (mean ± 95 % CI)",
+        "per seed",
+        "final, per seed",
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|---|---|---|" + "--:|" * (len(head) - 3)]
+    for r in rows:
+        seeds = ", ".join("?" if p.run.seed is None else str(p.run.seed) for p in r.runs)
+        cells = [
+            r.layout,
+            r.algo,
+            seeds,
+            _mean_ci(r.speed, 0),
+            ", ".join(_num(p.steps_to_fraction, 0) for p in r.runs),
+            _mean_ci(r.steadiness, 2),
+            ", ".join(_num(p.late_sd, 2) for p in r.runs),
+            ", ".join(_num(p.final, 1) for p in r.runs),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    label = METRIC_LABELS.get(metric, metric)
+    lines.append("")
+    lines.append(
+        f"On {label}. Steps to {pct}: the first training step at which the mean of the last "
+        f"{window} evaluations has covered {pct} of the run's gain, from its first evaluation "
+        f"to its final performance (mean of its last {window} evaluations). Late sd: the "
+        f"standard deviation of the evaluations from {late_pct} of the run's training on. "
+        "Mean ± half width of the 95 % Student-t interval over seeds; the per-seed values "
+        "are in the order of the seeds column." + (f" {note}" if note else "")
+    )
+    return "\n".join(lines) + "\n"
+
+
+def write_learning_csv(
+    rows: Sequence[LearningRow],
+    path: str | Path,
+    metric: str = "deliveries",
+    fraction: float = 0.9,
+    late_from: float = 0.5,
+) -> Path:
+    """One line per run: its final value, steps to ``fraction``, late sd and late evals."""
+    path = Path(path)
+    cols = [
+        "layout",
+        "algo",
+        "seed",
+        "metric",
+        "final",
+        "fraction",
+        "steps_to_fraction",
+        "late_from",
+        "late_sd",
+        "late_evals",
+    ]
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(cols)
+        for r in rows:
+            for p in r.runs:
+                line = [
+                    r.layout,
+                    r.algo,
+                    "" if p.run.seed is None else p.run.seed,
+                    metric,
+                    p.final,
+                    fraction,
+                    p.steps_to_fraction,
+                    late_from,
+                    p.late_sd,
+                    p.late_evals,
+                ]
+                writer.writerow(
+                    ["" if isinstance(v, float) and not math.isfinite(v) else v for v in line]
+                )
+    return path

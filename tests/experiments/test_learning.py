@@ -1,0 +1,96 @@
+"""Learning speed and steadiness per run (tables/learning.md|csv), on hand-made runs."""
+
+import csv
+import math
+
+import pytest
+
+from agvmarl.experiments import learning, plots
+from agvmarl.experiments.runs import find_runs, read_run
+
+from .conftest import write_run
+
+STEPS = range(0, 100, 10)
+# Final (last 5) = mean(10, 12, 8, 12, 8) = 10, start 0, so 90 % of the gain is 9. Trailing
+# 5-means: step 50 -> 6, 60 -> 8, 70 -> 8.8, 80 -> 10: first at or above 9 at step 80.
+# Late (steps >= 45): 10, 12, 8, 12, 8 -> deviations 0, ±2 -> var 16/4 = 4, sd 2.
+RISING = [0, 2, 4, 6, 8, 10, 12, 8, 12, 8]
+
+
+def make(tmp_path, name, seed, deliveries, algo="iql", path_length=None, state="finished"):
+    rows = []
+    for i, step in zip(range(len(deliveries)), STEPS, strict=False):
+        row = {"training_step": step, "deliveries": deliveries[i]}
+        if path_length is not None:
+            row["avg_path_length"] = path_length[i]
+        rows.append(row)
+    config = {"algo": algo, "layout": "small", "seed": seed}
+    if algo.startswith("planner:"):
+        config = {"planner": algo.split(":", 1)[1], "layout": "small", "seed": seed}
+    return write_run(tmp_path / f"runs/small/{name}/seed{seed}", config, rows, state)
+
+
+def test_speed_and_steadiness_by_hand(tmp_path):
+    run = read_run(make(tmp_path, "iql", 0, RISING))
+    got = learning.run_learning(run)
+    assert got.final == pytest.approx(10.0)
+    assert got.steps_to_fraction == 80.0
+    assert got.late_sd == pytest.approx(2.0) and got.late_evals == 5
+    # Half the gain (5) is first covered by the trailing mean at step 50 (mean 6; 40 gives 4).
+    assert learning.run_learning(run, fraction=0.5).steps_to_fraction == 50.0
+    # A window of 1 sets both the final (the last value, 8) and the trailing mean (the raw
+    # value): 90 % of the gain is 7.2, first passed at step 40 (8).
+    one = learning.run_learning(run, window=1)
+    assert one.final == 8.0 and one.steps_to_fraction == 40.0
+
+
+def test_a_falling_metric_and_a_missing_first_value(tmp_path):
+    # Path length undefined at step 0 (nothing delivered yet), then 30 -> 12. Window 2: final
+    # 12, start 30 (first finite), threshold 30 - 0.9 * 18 = 13.8; trailing 2-means 27.5,
+    # 22.5, 17.5, 13.5 -> reached at step 50.
+    falling = [math.nan, 30, 25, 20, 15, 12, 12, 12, 12, 12]
+    run = read_run(make(tmp_path, "iql", 0, RISING, path_length=falling))
+    got = learning.run_learning(run, "avg_path_length", window=2)
+    assert got.final == pytest.approx(12.0) and got.steps_to_fraction == 50.0
+    assert got.late_sd == 0.0
+    nothing = learning.run_learning(run, "episode_reward")  # column empty in this run
+    assert math.isnan(nothing.steps_to_fraction) and nothing.late_evals == 0
+
+
+def test_the_table_summarises_seeds_and_leaves_out_planners(tmp_path):
+    make(tmp_path, "iql", 0, RISING)
+    # 10x the first run: reached at step 80 too, late sd 20.
+    make(tmp_path, "iql", 1, [10 * v for v in RISING])
+    make(tmp_path, "planner-whca", 0, [50] * 10, algo="planner:whca")
+    rows = learning.learning_table(find_runs(tmp_path))
+    (row,) = rows
+    assert (row.layout, row.algo) == ("small", "iql")
+    assert [p.run.seed for p in row.runs] == [0, 1]
+    assert row.speed.mean == 80.0 and row.speed.half_width == 0.0
+    # late sd 2 and 20: mean 11, sd 12.728, half width t(0.975, 1) 12.706 * 12.728 / sqrt 2.
+    assert row.steadiness.mean == pytest.approx(11.0)
+    assert row.steadiness.half_width == pytest.approx(12.7062 * 12.7279 / math.sqrt(2), rel=1e-4)
+    md = learning.learning_markdown(rows)
+    assert (
+        "| small | iql | 0, 1 | 80 ± 0 | 80, 80 | 11.00 ± 114.36 | 2.00, 20.00 | 10.0, 100.0 |"
+        in md
+    )
+
+
+def test_plot_writes_the_learning_table_only_with_learner_runs(tmp_path):
+    make(tmp_path, "planner-whca", 0, [50] * 10, algo="planner:whca")
+    tables = tmp_path / "tables"
+    tables.mkdir()
+    (tables / "learning.md").write_text("stale")
+    plots.plot_results(tmp_path, formats=("png",))
+    assert not (tables / "learning.md").exists()  # planners only: nothing learnt
+    make(tmp_path, "iql", 0, RISING)
+    make(tmp_path, "iql", 1, RISING[:4], state="interrupted")
+    plots.plot_results(tmp_path, formats=("png",))
+    md = (tables / "learning.md").read_text()
+    assert "| small | iql | 0 | 80 | 80 | 2.00 | 2.00 | 10.0 |" in md
+    assert "Left out, not finished: small/iql seed 1" in md
+    with (tables / "learning.csv").open() as fh:
+        (line,) = list(csv.DictReader(fh))
+    assert line["seed"] == "0" and float(line["steps_to_fraction"]) == 80.0
+    assert float(line["late_sd"]) == pytest.approx(2.0) and line["metric"] == "deliveries"
