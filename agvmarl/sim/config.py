@@ -15,7 +15,9 @@ class WarehouseConfig:
     """Everything that changes what the warehouse does (the layout is passed separately).
 
     ``n_agents`` and ``station_capacity`` default to ``None``: the number of ``C`` cells and
-    ⌈AGVs / stations⌉ of the layout.
+    ⌈AGVs / stations⌉ of the layout. With that capacity every AGV that lays a shelf down gets
+    a new task at once (slots ≥ AGVs), so nobody waits and ``idle`` only matters with a smaller
+    ``station_capacity`` (docs/simulator.md, "When AGVs wait at all").
     """
 
     n_agents: int | None = None

@@ -711,14 +711,17 @@ class WarehouseBatch:
         # 3. Rewards (SPEC §6): +1/n when arriving or getting closer, else -1/n.
         arrived = had_target & (final == self.target)
         closer = self._distance_now() < before
-        rewards = np.where(had_target, np.where(arrived | closer, 1.0, -1.0), 0.0) / N
-        rewards = rewards.astype(np.float32)
-        global_reward = rewards.sum(axis=1)
+        # Whole-number signs first: the global reward is then sum/n rounded once, which stays
+        # in [-1, +1] (a float32 sum of 14 float32(1/14) is 1.0000001).
+        signs = np.where(had_target, np.where(arrived | closer, 1, -1), 0)
+        rewards = (signs / N).astype(np.float32)
+        global_reward_exact = signs.sum(axis=1) / N  # float64
+        global_reward = global_reward_exact.astype(np.float32)
 
         # 4. Task cycle (SPEC §2).
         acc["idle_steps"] += (status_before == WAITING).sum(axis=1)
         acc["overridden_actions"] += overridden.sum(axis=1)
-        acc["episode_reward"] += global_reward
+        acc["episode_reward"] += global_reward_exact
         self._advance_tasks(status_before, arrived)
         self._assign()
         self._send_idle_home()

@@ -98,6 +98,7 @@ def run_checked(core: WarehouseBatch, policy: str, steps: int, seed: int) -> dic
     picking = [[0] * N for _ in range(B)]
     deliveries = np.zeros(B)
     total_overridden = np.zeros(B)
+    reward_sum = np.zeros(B)  # in units of 1/n
     for _ in range(steps):
         actions, chosen = _actions(policy, core, grid, snaps, rng)
         result = core.step(actions)
@@ -120,7 +121,13 @@ def run_checked(core: WarehouseBatch, policy: str, steps: int, seed: int) -> dic
             )
             for p in new[b].pos:
                 visits[b][p] += 1
-        np.testing.assert_allclose(result.global_reward, result.rewards.sum(axis=1), atol=1e-6)
+        # SPEC §6: the global reward is the sum of the ±1/n rewards, in [-1, +1], rounded once.
+        signs = np.rint(result.rewards.astype(np.float64) * N)
+        np.testing.assert_array_equal(
+            result.global_reward, (signs.sum(axis=1) / N).astype(np.float32)
+        )
+        assert np.abs(result.global_reward).max() <= 1.0
+        reward_sum += signs.sum(axis=1)
         total_overridden += result.overridden.sum(axis=1)
         snaps = new
         if result.truncated.all():
@@ -128,6 +135,7 @@ def run_checked(core: WarehouseBatch, policy: str, steps: int, seed: int) -> dic
     metrics = core.episode_metrics()
     np.testing.assert_array_equal(metrics["deliveries"], deliveries)
     np.testing.assert_array_equal(metrics["overridden_actions"], total_overridden)
+    np.testing.assert_allclose(metrics["episode_reward"], reward_sum / N, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(metrics["collisions"], 0)
     np.testing.assert_array_equal(metrics["visits"], visits)
     # State normalisation (SPEC §5): visits / (AGVs * (t + 1)), zero-padded.
