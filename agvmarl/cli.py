@@ -7,7 +7,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from agvmarl.errors import AgvmarlError
+from agvmarl.config import check_seed
+from agvmarl.errors import AgvmarlError, ConfigError
 
 # Modules with a ``register(subparsers)`` function that adds subcommands whose handler is
 # stored as ``func`` in the parsed namespace.
@@ -24,6 +25,15 @@ def add_overrides_argument(parser: argparse.ArgumentParser, help: str) -> None:
     parser.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help=help
     )
+
+
+def seed_type(text: str) -> int:
+    """argparse type of every ``--seed``: an integer in 0 … 2**63 − 1."""
+    try:
+        return check_seed(int(text), "the seed")
+    except ValueError as exc:  # int() of a non-number, or ConfigError (a ValueError too)
+        message = str(exc) if isinstance(exc, ConfigError) else f"not an integer: {text!r}"
+        raise argparse.ArgumentTypeError(message) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,6 +61,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into e.g. `head`
         sys.stderr.close()
         return 0
+    except OSError as exc:  # a path that cannot be read or written: name it, no traceback
+        print(f"agvmarl: error: {os_error_text(exc)}", file=sys.stderr)
+        return 2
+
+
+def os_error_text(exc: OSError) -> str:
+    """``PATH: what went wrong`` for an OSError, with a hint for a file where a folder goes."""
+    where = " -> ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None)
+    what = exc.strerror or str(exc)
+    if isinstance(exc, (FileExistsError, NotADirectoryError)):
+        what += " (a file is where a folder must go)"
+    elif isinstance(exc, IsADirectoryError):
+        what += " (a folder is where a file must go)"
+    return f"{where}: {what}" if where else what
 
 
 if __name__ == "__main__":

@@ -14,11 +14,25 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
 import yaml
 
 from agvmarl.errors import ConfigError
 
 T = TypeVar("T")
+
+
+# numpy seeds any integer >= 0; int64 keeps seeds storable everywhere (arrays, CSV, YAML).
+MAX_SEED = 2**63 - 1
+
+
+def check_seed(value: int, what: str = "seed") -> int:
+    """``value`` if it is an integer in 0 … 2**63 − 1, else a ConfigError naming ``what``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ConfigError(f"{what} must be an integer, got {value!r}")
+    if not 0 <= int(value) <= MAX_SEED:
+        raise ConfigError(f"{what} must be in 0 … 2**63-1, got {int(value)}")
+    return int(value)
 
 
 def _coerce(value: Any, annotation: Any, key: str) -> Any:
@@ -90,6 +104,8 @@ def load_yaml_mapping(path: str | Path) -> dict[str, Any]:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of config keys at the top level")
     return data

@@ -4,13 +4,14 @@ report."""
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from agvmarl.cli import add_overrides_argument
+from agvmarl.cli import add_overrides_argument, seed_type
 from agvmarl.errors import AgvmarlError, ConfigError
 
 DEFAULT_ALGOS = "qmix-local,qmix,vdn,iql"
@@ -73,7 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _source_args(p, multiple=True)
     p.add_argument("--out", default="heatmap.png", help="figure file (.png, .svg, .pdf)")
     p.add_argument("--episodes", type=int, default=5)
-    p.add_argument("--seed", type=int, default=0, help="episodes use seeds SEED, SEED+1, …")
+    p.add_argument("--seed", type=seed_type, default=0, help="episodes use seeds SEED, SEED+1, …")
     p.add_argument("--steps", type=int, default=500, help="steps per episode (default 500)")
     p.add_argument("--scale", choices=("linear", "sqrt", "log"), default="sqrt")
     p.set_defaults(func=cmd_heatmap)
@@ -96,7 +97,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument(
         "--seed",
-        type=int,
+        type=seed_type,
         default=None,
         help="episodes use seeds SEED, SEED+1, … (default 999000000: no run trained on them)",
     )
@@ -110,7 +111,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _source_args(p, multiple=False)
     p.add_argument("--gif", default=None, help="write an animated GIF here")
     p.add_argument("--html", default=None, help="write a self-contained HTML player here")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_type, default=0)
     p.add_argument("--steps", type=int, default=500, help="episode length (default 500)")
     p.add_argument("--fps", type=float, default=10.0, help="GIF frames per second")
     p.add_argument("--every", type=int, default=1, help="GIF: keep every N-th step")
@@ -206,12 +207,23 @@ def _source_args(p: argparse.ArgumentParser, multiple: bool) -> None:
     p.add_argument(
         "--layout",
         default=None,
-        help="layout for --planner/--random (default: the runs' layout, or small)",
+        help="layout to play on (default: the runs' layout, or small); a RUN played on "
+        "another layout than its own is zero-shot transfer",
     )
     p.add_argument("--device", default="cpu", help="torch device for learned policies")
 
 
 # ---------------------------------------------------------------------------- sweep
+def _check_backend_args(args: argparse.Namespace) -> None:
+    """Refuse bad ``--workers``/``--cpus-per-run``/``--address`` before anything is written."""
+    if args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if not (math.isfinite(args.cpus_per_run) and args.cpus_per_run > 0):
+        raise ConfigError(f"--cpus-per-run must be a number > 0, got {args.cpus_per_run}")
+    if args.address is not None and args.backend != "ray":
+        raise ConfigError("--address is for --backend ray (the local backend has no cluster)")
+
+
 def _threads(workers: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, workers))
 
@@ -227,6 +239,7 @@ def _run_grid(
 ) -> int:
     from agvmarl.experiments import sweep
 
+    _check_backend_args(args)
     run_fn = sweep.run_one
     if args.synthetic:
         from agvmarl.experiments.synthetic import synthetic_run_fn
@@ -241,6 +254,7 @@ def _run_grid(
         algos, layouts, seeds, out, preset, args.overrides, threads=_threads(args.workers)
     )
     if dry_run:
+        sweep.check_manifest(out, preset, args.overrides, args.synthetic)
         todo, skipped = sweep.plan(specs)
         for spec in skipped:
             print(f"skip   {spec.name} (finished)")
@@ -392,6 +406,8 @@ def _sources(args: argparse.Namespace, run_specs: list[str]) -> list:
     from agvmarl.experiments import sources
 
     found = [sources.resolve(r, device=args.device) for r in run_specs]
+    if args.layout:  # trained runs on another layout: zero-shot transfer
+        found = [s.on(args.layout) for s in found]
     layout = args.layout or (found[0].layout_ref if found else "small")
     planners = (
         args.planner if isinstance(args.planner, list) else ([args.planner] if args.planner else [])
@@ -428,6 +444,8 @@ def cmd_transfer(args: argparse.Namespace) -> int:
     if args.episodes < 1 or (args.steps is not None and args.steps < 1):
         raise ConfigError("--episodes and --steps must be >= 1")
     layouts = parse_list(args.layouts, "layouts")
+    _check_suffix(args.out, (".md",), "--out")  # the CSV goes beside it, as OUT.csv
+    _check_planners(args.planner)
     _write_transfer(
         args.sources,
         layouts,
@@ -486,8 +504,15 @@ def cmd_watch(args: argparse.Namespace) -> int:
         raise AgvmarlError("watch needs exactly one of RUN, --planner NAME, --random")
     if not args.gif and not args.html:
         raise AgvmarlError("watch needs --gif FILE and/or --html FILE")
-    if args.steps < 1 or args.every < 1 or args.fps <= 0 or args.cell < 4:
-        raise ConfigError("--steps, --every must be >= 1, --fps > 0, --cell >= 4")
+    for flag, ok, rule in (
+        ("--steps", args.steps >= 1, ">= 1"),
+        ("--every", args.every >= 1, ">= 1"),
+        ("--fps", math.isfinite(args.fps) and args.fps > 0, "a number > 0"),
+        ("--cell", 4 <= args.cell <= 64, "in 4 … 64 pixels"),
+    ):
+        if not ok:
+            value = getattr(args, flag[2:])
+            raise ConfigError(f"{flag} must be {rule}, got {value}")
     _check_suffix(args.gif, (".gif",), "--gif")
     _check_suffix(args.html, (".html", ".htm"), "--html")
     (source,) = _sources(args, [args.run] if args.run else [])
@@ -514,7 +539,18 @@ def cmd_collect(args: argparse.Namespace) -> int:
             name = f"{run.layout}/{run.algo}/seed{run.seed}"
             print(f"{action:8s} {name}" + (" (kept; --force replaces it)" * (action == "differs")))
     print(", ".join(f"{n} {a}" for a, n in sorted(counts.items())) + f" -> {args.dest}")
+    if counts.get("unfinished"):
+        print("(unfinished runs are not copied; --unfinished copies them as they are)")
     return 1 if counts.get("differs") else 0
+
+
+def _check_planners(names: Sequence[str]) -> None:
+    """Refuse an unknown planner name before any episode is played."""
+    from agvmarl.planners import planner_names
+
+    unknown = [n for n in names if n not in planner_names()]
+    if unknown:
+        raise ConfigError(f"unknown planner {unknown[0]!r}; known: {', '.join(planner_names())}")
 
 
 def _check_windows(args: argparse.Namespace) -> None:

@@ -145,17 +145,31 @@ def _fmt(value: float, digits: int = 2) -> str:
     return f"{value:.{digits}f}" if abs(value) < 10_000 else f"{value:.0f}"
 
 
+def _run_name(r: Run) -> str:
+    return f"{r.layout}/{r.algo}" + (f" seed {r.seed}" if r.seed is not None else "")
+
+
 def left_out_note(runs: Sequence[Run]) -> str:
-    """A line naming the unfinished runs the tables leave out ("" when there are none)."""
-    names = [
-        f"{r.layout}/{r.algo}"
-        + (f" seed {r.seed}" if r.seed is not None else "")
+    """A line naming the runs the tables leave out: unfinished ones and ones with no
+    evaluation rows ("" when there are none)."""
+    unfinished = [
+        _run_name(r)
         + f" ({r.state}"
         + (f" at step {r.metrics['training_step'][-1]:.0f})" if r.n_evals else ")")
         for r in runs
         if r.unfinished
     ]
-    return ("Left out, not finished: " + "; ".join(names) + ".") if names else ""
+    empty = [f"{_run_name(r)} ({r.path / 'metrics.csv'})" for r in runs if _is_empty(r)]
+    parts = []
+    if unfinished:
+        parts.append("Left out, not finished: " + "; ".join(unfinished) + ".")
+    if empty:
+        parts.append("Left out, no evaluations in metrics.csv: " + "; ".join(empty) + ".")
+    return " ".join(parts)
+
+
+def _is_empty(r: Run) -> bool:
+    return not r.unfinished and r.n_evals == 0
 
 
 def table_markdown(
@@ -628,7 +642,7 @@ def plot_results(
             _legend(fig, axes.ravel())
             save(fig, "curves")
     # Curves show unfinished runs as far as they got; final performance is for finished ones.
-    complete = [r for r in runs if not r.unfinished]
+    complete = [r for r in runs if not r.unfinished and not _is_empty(r)]
     note = left_out_note(runs)
     rows = final_table(complete, window=final_window, confidence=confidence)
     md = tables_dir / "final.md"

@@ -157,6 +157,8 @@ def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
             rows = list(reader)
     except OSError as exc:
         raise AgvmarlError(f"{path}: cannot read ({exc.strerror})") from exc
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise AgvmarlError(f"{path}: not a text CSV file ({type(exc).__name__})") from None
     columns = {
         name: np.array([_to_float(r.get(name) or "") for r in rows], dtype=float)
         for name in reader.fieldnames
@@ -206,6 +208,8 @@ def read_run(run_dir: str | Path) -> Run:
     seed = config.get("seed")
     if seed is None and parts[-1].startswith("seed") and parts[-1][4:].isdigit():
         seed = int(parts[-1][4:])
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+        raise AgvmarlError(f"{run_dir}/config.yaml: seed must be an integer, got {seed!r}")
     metrics_path = run_dir / "metrics.csv"
     metrics = read_metrics(metrics_path) if metrics_path.is_file() else {}
     return Run(
@@ -328,6 +332,9 @@ def collect_runs(
     import shutil
 
     dest = Path(dest)
+    src, dst = Path(source).resolve(), dest.resolve()
+    if dst != src and dst.is_relative_to(src):  # the copies would be found as a second grid
+        raise AgvmarlError(f"collect: {dest} lies inside {source}; collect into another folder")
     out: list[tuple[Run, str]] = []
     for run in find_runs(source):
         if run.status.get("state") != "finished" and not include_unfinished:

@@ -29,7 +29,7 @@ from typing import Any
 
 import yaml
 
-from agvmarl.config import parse_override
+from agvmarl.config import load_yaml_mapping, parse_override
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.experiments.runs import layout_name, read_status
 from agvmarl.sim.layout import load_layout
@@ -71,9 +71,11 @@ RunFn = Callable[[RunSpec], str]
 # ---------------------------------------------------------------------------- grid
 def parse_list(text: str, what: str) -> list[str]:
     """``"a,b, c"`` → ``["a", "b", "c"]``; an empty list is a ConfigError."""
-    items = [t.strip() for t in text.split(",") if t.strip()]
-    if not items:
+    items = [t.strip() for t in text.split(",")]
+    if not any(items):
         raise ConfigError(f"--{what}: empty list")
+    if not all(items):  # "iql,,vdn" or a trailing comma: a name went missing
+        raise ConfigError(f"--{what}: {text!r} has an empty item")
     if len(set(items)) != len(items):
         raise ConfigError(f"--{what}: {text!r} names something twice")
     return items
@@ -101,6 +103,8 @@ def parse_seeds(text: str) -> list[int]:
         raise ConfigError(f"--seeds: {text!r} is not a count, a list or a range of seeds") from exc
     if len(set(seeds)) != len(seeds) or not seeds:
         raise ConfigError(f"--seeds: {text!r} repeats a seed or is empty")
+    if min(seeds) < 0:
+        raise ConfigError(f"--seeds: {text!r}: seeds must be >= 0 (got {min(seeds)})")
     return seeds
 
 
@@ -213,6 +217,18 @@ def check_overrides(
                     env_factory(layout, cfg.env)
             except ConfigError as exc:
                 raise ConfigError(f"--set for {algo}: {exc}") from None
+    if not learner_algos_here:
+        # Planner-only grid: learner keys are kept for learners added to this folder later
+        # (the manifest wants the same --set each time); anything else would be dropped.
+        learner_keys: tuple[str, ...] = ()
+        if importlib.util.find_spec("agvmarl.learn") is not None:
+            from agvmarl.learn.config import KNOWN_KEYS as learner_keys
+        for text, (key, _) in zip(overrides, pairs, strict=True):
+            if not key.startswith("env.") and key.split(".")[0] not in learner_keys:
+                raise ConfigError(
+                    f"--set {text.strip()}: no run of this grid uses it (planners take only "
+                    "env.KEY=VALUE, e.g. --set env.max_steps=200)"
+                )
     if any(a.startswith("planner:") for a in algos):
         from agvmarl.sim.config import warehouse_config_from_overrides
 
@@ -792,6 +808,30 @@ def _cancel_ray(ray: Any, refs: list[Any]) -> None:
 
 
 # ---------------------------------------------------------------------------- manifest
+def check_manifest(
+    out: str | Path, preset: str | None, overrides: Sequence[str], synthetic: bool = False
+) -> dict[str, Any]:
+    """``OUT/sweep.yaml`` as a dict ({} if none), after checking that this sweep's preset,
+    ``--set`` values and synthetic flag are the ones it recorded (ConfigError if not)."""
+    out = Path(out)
+    path = out / "sweep.yaml"
+    if not path.is_file():
+        return {}
+    old = load_yaml_mapping(path)
+    for key, new in (
+        ("preset", preset),
+        ("overrides", sorted(overrides)),
+        ("synthetic", synthetic),
+    ):
+        was = sorted(old.get(key) or []) if key == "overrides" else old.get(key)
+        if was != new:
+            raise ConfigError(
+                f"{out} was swept with {key}={old.get(key)!r}, not {new!r}; "
+                "use another --out to compare configurations"
+            )
+    return old
+
+
 def write_manifest(
     out: str | Path,
     algos: Sequence[str],
@@ -807,22 +847,9 @@ def write_manifest(
     configurations in one figure, so that is a ConfigError.
     """
     out = Path(out)
+    old = check_manifest(out, preset, overrides, synthetic)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "sweep.yaml"
-    old: dict[str, Any] = {}
-    if path.is_file():
-        old = yaml.safe_load(path.read_text()) or {}
-        for key, new in (
-            ("preset", preset),
-            ("overrides", sorted(overrides)),
-            ("synthetic", synthetic),
-        ):
-            was = sorted(old.get(key) or []) if key == "overrides" else old.get(key)
-            if was != new:
-                raise ConfigError(
-                    f"{out} was swept with {key}={old.get(key)!r}, not {new!r}; "
-                    "use another --out to compare configurations"
-                )
 
     def union(key: str, new: Sequence[Any]) -> list[Any]:
         items = list(old.get(key, []))

@@ -25,11 +25,12 @@ import torch
 
 from agvmarl.config import to_mapping
 from agvmarl.errors import ConfigError
+from agvmarl.learn.checkpoint import resolve_device
 from agvmarl.learn.config import TrainConfig, resolve_config
 from agvmarl.learn.envs import EnvSpec, env_factory
 from agvmarl.learn.policy import LearnedPolicy, load_model
 from agvmarl.learn.rollout import eval_seeds, greedy_episodes
-from agvmarl.learn.trainer import Trainer, mean_metrics, resolve_device
+from agvmarl.learn.trainer import Trainer, mean_metrics
 
 
 @dataclass
@@ -47,6 +48,7 @@ class Run:
         self.path = Path(path)
         self.device = device
         self.config, self.agent, model = load_model(self.path, device)
+        self.obs_shape = tuple(int(v) for v in model["shapes"]["obs_shape"])
         if env is None:
             if not model.get("warehouse", True):
                 raise ConfigError(
@@ -76,6 +78,12 @@ class Run:
             raise ConfigError(f"{self.path} was trained on a custom environment, not a layout")
         moved = copy.copy(self)
         moved.env = env_factory(layout, {**self.config.env, **dict(env_options or {})})
+        obs_shape = tuple(moved.env.make(1).obs_shape)
+        if obs_shape != self.obs_shape:  # e.g. another env.view_size: the network cannot see it
+            raise ConfigError(
+                f"{self.path} was trained on observations of shape {self.obs_shape}; "
+                f"{layout} with these options gives {obs_shape} (keep env.view_size)"
+            )
         return moved
 
     def policy(self) -> LearnedPolicy:

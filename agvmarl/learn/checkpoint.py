@@ -16,7 +16,8 @@ from typing import Any
 
 import torch
 
-from agvmarl.errors import CheckpointError
+from agvmarl.errors import CheckpointError, ConfigError
+from agvmarl.learn.config import check_device
 
 FORMAT_VERSION = 1
 
@@ -29,6 +30,20 @@ def save(obj: dict[str, Any], path: Path) -> None:
     os.replace(tmp, path)
 
 
+def resolve_device(name: str | torch.device) -> torch.device:
+    """The torch device ``name`` (cpu, cuda, cuda:N, mps), refused unless torch has it here."""
+    if isinstance(name, torch.device):
+        return name
+    check_device(name)
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"device {name!r} requested but torch finds no CUDA GPU")
+    if name.startswith("cuda:") and int(name[5:]) >= torch.cuda.device_count():
+        raise ConfigError(f"device {name!r}: torch sees {torch.cuda.device_count()} CUDA GPU(s)")
+    if name == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError("device 'mps' requested but it is not available")
+    return torch.device(name)
+
+
 def load(
     path: str | Path, device: str | torch.device = "cpu", weights_only: bool = True
 ) -> dict[str, Any]:
@@ -39,6 +54,7 @@ def load(
     environments and random generators and needs the full unpickler (your own runs only).
     """
     path = Path(path)
+    device = resolve_device(device)  # a bad device is not the checkpoint's fault
     if not path.is_file():
         raise CheckpointError(f"{path}: no checkpoint there")
     try:
@@ -59,7 +75,10 @@ def load_into(module: torch.nn.Module, state: Any, path: Path, what: str) -> Non
     try:
         module.load_state_dict(state)
     except Exception as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        # torch's first line only says "Error(s) in loading ..."; the next names the tensor.
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        detail = "; ".join(lines[1:3] or lines[:1]) or type(exc).__name__
+        more = f" (and {len(lines) - 3} more)" if len(lines) > 3 else ""
         raise CheckpointError(
-            f"{path}: {what} does not match the configuration ({first})"
+            f"{path}: {what} does not match the configuration: {detail}{more}"
         ) from None

@@ -8,7 +8,8 @@ import json
 import math
 from pathlib import Path
 
-from agvmarl.config import parse_override
+from agvmarl.cli import seed_type
+from agvmarl.config import parse_override, to_mapping
 from agvmarl.errors import ConfigError
 
 
@@ -25,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="algorithm preset: iql, vdn, vdn-local, qmix, qmix-local (default)",
     )
     p.add_argument("--layout", default=None, help="built-in layout name or layout file")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--seed", type=seed_type, default=None)
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--preset", default=None, help="run preset: quick or paper")
     p.add_argument(
@@ -48,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--episodes", type=int, default=5)
     e.add_argument(
         "--seed",
-        type=int,
+        type=seed_type,
         default=None,
         help="first episode seed (default: seeds never used in training)",
     )
@@ -68,6 +69,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     e.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
     e.set_defaults(func=run_eval)
+
+
+# What a resumed run may change: how long it trains and where, not what it learns.
+RESUME_MAY_CHANGE = frozenset({"total_steps", "device", "threads", "log_every", "checkpoint_every"})
+
+
+def _differences(
+    old: dict[str, object], new: dict[str, object], prefix: str = ""
+) -> list[tuple[str, object, object]]:
+    """``(dotted key, old value, new value)`` for every leaf where two configs differ."""
+    out: list[tuple[str, object, object]] = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append((f"{prefix}{key}", a, b))
+    return out
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, object]:
@@ -102,7 +121,23 @@ def run_train(args: argparse.Namespace) -> int:
             raise ConfigError(
                 f"--resume: the run in {out} is {base.get('algo')!r}, not {args.algo!r}"
             )
+        if not base:
+            raise ConfigError(f"{cfg_path}: empty; cannot resume a run without its config")
+        try:
+            kept = to_mapping(resolve_config(base=base))
+        except ConfigError as exc:
+            raise ConfigError(f"{cfg_path}: {exc}") from None
         cfg = resolve_config(base=base, preset=args.preset, overrides=overrides)
+        changed = [
+            f"{key} {kept_value!r} -> {new_value!r}"
+            for key, kept_value, new_value in _differences(kept, to_mapping(cfg))
+            if key not in RESUME_MAY_CHANGE
+        ]
+        if changed:
+            raise ConfigError(
+                f"--resume keeps the run's config ({cfg_path}); these would change: "
+                + ", ".join(changed)
+            )
     else:
         cfg = resolve_config(algo=args.algo, preset=args.preset, overrides=overrides)
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Literal
@@ -166,13 +167,26 @@ class TrainConfig:
                 raise ConfigError(
                     f"{name} must be positive channel counts, got {getattr(self, name)}"
                 )
-        if not self.device.startswith(("cpu", "cuda", "mps")):
-            raise ConfigError(f"device must be cpu, cuda[:n] or mps; got {self.device!r}")
+        check_device(self.device)
+        if not 0 <= self.seed < 2**31:  # episode seeds are seed * 10**7 + k, kept in int64
+            raise ConfigError(f"seed must be in 0 … 2**31-1, got {self.seed}")
+        if self.learning_starts > self.buffer_size:  # else the buffer never holds enough
+            raise ConfigError(
+                f"learning_starts ({self.learning_starts}) must be <= buffer_size "
+                f"({self.buffer_size}): training waits for more episodes than the buffer keeps"
+            )
         if not isinstance(self.env, dict):
             raise ConfigError(f"env must be a mapping of warehouse options, got {self.env!r}")
 
     def torch_threads(self) -> int:
         return self.threads or max(1, min(2, os.cpu_count() or 1))
+
+
+def check_device(device: str) -> str:
+    """``device`` if torch could mean it (cpu, cuda, cuda:N, mps), else a ConfigError."""
+    if not isinstance(device, str) or not re.fullmatch(r"cpu|mps|cuda(:\d+)?", device):
+        raise ConfigError(f"device must be cpu, cuda, cuda:N or mps; got {device!r}")
+    return device
 
 
 KNOWN_KEYS = tuple(f.name for f in dataclasses.fields(TrainConfig))
@@ -224,7 +238,9 @@ def resolve_config(
     overrides: dict[str, Any] | None = None,
     base: dict[str, Any] | None = None,
 ) -> TrainConfig:
-    """Resolve defaults <- ``base`` <- algo preset <- run preset <- ``overrides``.
+    """Resolve defaults <- algo preset <- run preset <- ``overrides``, or, for a resumed
+    run, its resolved ``base`` <- run preset <- ``overrides`` (the algo preset is already in
+    ``base`` and must not undo a ``--set`` the run was started with).
 
     ``overrides`` may be nested (``{"env": {"pick_steps": 5}}``) or dotted
     (``{"env.pick_steps": 5}``); it may also name ``algo`` and ``preset`` itself.
@@ -240,8 +256,7 @@ def resolve_config(
     algo = overrides.pop("algo", algo) or (base or {}).get("algo") or TrainConfig.algo
     if not isinstance(algo, str):
         raise ConfigError(f"algo must be a preset name, got {algo!r}")
-    data: dict[str, Any] = dict(base or {})
-    data = merge(data, algo_preset(algo))
+    data: dict[str, Any] = dict(base) if base is not None else algo_preset(algo)
     if preset is not None:
         data = merge(data, run_preset(str(preset)))
     data = merge(data, overrides)

@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from agvmarl.config import from_mapping
-from agvmarl.errors import CheckpointError, ConfigError
+from agvmarl.config import from_mapping, load_yaml_mapping
+from agvmarl.errors import CheckpointError
 from agvmarl.learn import checkpoint as ckpt
 from agvmarl.learn.config import TrainConfig
 from agvmarl.learn.learner import build_agent
@@ -52,6 +52,8 @@ def load_model(
     """``(config, agent network, checkpoint dict)`` of a run's ``checkpoints/model.pt``."""
     run_dir = Path(run_dir)
     path = run_dir / "checkpoints" / "model.pt"
+    if not path.is_file():
+        _explain_missing_model(run_dir)
     d = ckpt.load(path, device)
     try:
         cfg = from_mapping(TrainConfig, d["config"])
@@ -59,10 +61,29 @@ def load_model(
         agent = build_agent(
             cfg, tuple(shapes["obs_shape"]), int(shapes["n_agents"]), int(shapes["n_actions"])
         )
-    except (KeyError, TypeError, ConfigError) as exc:
+        weights = d["agent"]
+    except KeyError as exc:
+        raise CheckpointError(f"{path}: incomplete model checkpoint (no {exc} entry)") from None
+    except (TypeError, ValueError) as exc:  # ConfigError is a ValueError
         raise CheckpointError(f"{path}: incomplete model checkpoint ({exc})") from None
-    ckpt.load_into(agent, d["agent"], path, "agent network")
+    ckpt.load_into(agent, weights, path, "agent network")
     return cfg, agent.to(device).eval(), d
+
+
+def _explain_missing_model(run_dir: Path) -> None:
+    """A CheckpointError saying why ``run_dir`` has no model to load, where that is known."""
+    if not run_dir.is_dir():
+        raise CheckpointError(f"{run_dir}: no such run directory")
+    config = run_dir / "config.yaml"
+    if config.is_file() and "planner" in load_yaml_mapping(config):
+        raise CheckpointError(
+            f"{run_dir}: a planner run; planners are not trained, nothing to load"
+        )
+    if not (run_dir / "checkpoints").is_dir():
+        raise CheckpointError(
+            f"{run_dir}: no checkpoints/ here (not a learner run, or a collected copy that "
+            "keeps only config.yaml, metrics.csv and status.json)"
+        )
 
 
 def load_policy(run_dir: str | Path, device: str = "cpu") -> LearnedPolicy:

@@ -70,14 +70,6 @@ def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
     return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
 
 
-def resolve_device(name: str) -> torch.device:
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"device {name!r} requested but torch finds no CUDA GPU")
-    if name == "mps" and not torch.backends.mps.is_available():
-        raise ConfigError("device 'mps' requested but it is not available")
-    return torch.device(name)
-
-
 def mean_metrics(episodes: list[dict[str, float]]) -> dict[str, float]:
     keys = [k for k in METRIC_ORDER if k in episodes[0]]
     keys += sorted(k for k in episodes[0] if k not in keys)
@@ -157,7 +149,7 @@ class Trainer:
     ) -> None:
         self.cfg, self.spec, self.out = cfg, env, Path(out)
         self.progress = progress
-        self.device = resolve_device(cfg.device)
+        self.device = ckpt.resolve_device(cfg.device)
         self.ckpt_dir = self.out / "checkpoints"
         if resume:
             if not (self.ckpt_dir / "last.pt").is_file():

@@ -17,6 +17,7 @@ import inspect
 from collections.abc import Callable
 from typing import Any
 
+from agvmarl.config import check_seed
 from agvmarl.errors import ConfigError
 from agvmarl.planners.greedy import GreedyPlanner
 from agvmarl.planners.pibt import PIBTPlanner
@@ -51,10 +52,27 @@ def make_planner(name: str, **options: Any) -> Policy:
             f"planner {name!r} has no option {unknown[0]!r}; its options: "
             f"{', '.join(params) or 'none'}"
         )
+    for key, value in options.items():
+        _check_option(name, key, value, params[key])
     try:
         return factory(**options)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"planner {name!r}: {exc}") from exc
+
+
+def _check_option(planner: str, key: str, value: Any, param: inspect.Parameter) -> None:
+    """Integer options get integers (not ``true`` or ``1.5``); seeds are in 0 … 2**63-1."""
+    what = f"planner {planner!r} option {key}"
+    if key == "seed":
+        check_seed(value, what)
+        return
+    default = param.default
+    if isinstance(default, int) and not isinstance(default, bool):
+        if value is None and "None" in str(param.annotation):
+            return
+        if isinstance(value, bool) or not isinstance(value, int):
+            allowed = "an integer or null" if "None" in str(param.annotation) else "an integer"
+            raise ConfigError(f"{what} must be {allowed}, got {value!r}")
 
 
 __all__ = [

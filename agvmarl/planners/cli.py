@@ -23,8 +23,8 @@ from typing import Any
 
 import yaml
 
-from agvmarl.cli import add_overrides_argument
-from agvmarl.config import parse_override, to_mapping
+from agvmarl.cli import add_overrides_argument, seed_type
+from agvmarl.config import load_yaml_mapping, parse_override, to_mapping
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.planners import make_planner, planner_names
 from agvmarl.planners.bound import throughput_bound
@@ -47,7 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--layout", default="small", help="built-in name or layout file")
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument(
-        "--seed", type=int, default=0, help="run seed K: episode seeds K*E .. K*E+E-1 (>= 0)"
+        "--seed", type=seed_type, default=0, help="run seed K: episode seeds K*E .. K*E+E-1 (>= 0)"
     )
     add_overrides_argument(p, "warehouse option, e.g. --set pick_steps=5")
     p.add_argument(
@@ -105,6 +105,8 @@ def run_baseline(args: argparse.Namespace) -> int:
     planner = make_planner(args.planner, **options)
     layout = load_layout(args.layout)
     bound = throughput_bound(layout, config)
+    if args.out:
+        _check_out(Path(args.out))
     start = time.perf_counter()
     results = run_episodes(planner, layout, args.episodes, first, config)
     wall = time.perf_counter() - start
@@ -141,6 +143,23 @@ def run_baseline(args: argparse.Namespace) -> int:
         if args.out:
             print(f"run directory: {args.out}")
     return 0
+
+
+def _check_out(out: Path) -> None:
+    """Refuse, before any episode, an ``--out`` that is a file or holds another kind of run.
+
+    A planner run there is replaced (planner runs are cheap and deterministic, and sweeps
+    rerun unfinished ones); a learner run is never overwritten.
+    """
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: a file is there, not a run directory")
+    config = out / "config.yaml"
+    if (out / "checkpoints").exists() or (
+        config.is_file() and "planner" not in load_yaml_mapping(config)
+    ):
+        raise ConfigError(
+            f"--out {out} holds a learner run; a planner run would overwrite it (use another --out)"
+        )
 
 
 def _write_run_dir(

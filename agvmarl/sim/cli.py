@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from agvmarl.cli import add_overrides_argument
+from agvmarl.cli import add_overrides_argument, seed_type
+from agvmarl.errors import ConfigError
 from agvmarl.policy import RandomPolicy, run_episodes
 from agvmarl.sim.config import warehouse_config_from_overrides
 from agvmarl.sim.layout import Layout, generate_layout, load_layout
@@ -15,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="run random valid actions and print SPEC §7 metrics")
     p.add_argument("--layout", default="small", help="built-in name or layout file")
     p.add_argument("--episodes", type=int, default=5)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_type, default=0)
     add_overrides_argument(p, "warehouse option, e.g. --set pick_steps=5")
     p.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
     p.set_defaults(func=run)
@@ -36,13 +37,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     gen.add_argument("--stations", type=int, default=2, help="picking stations")
     gen.add_argument("--chargers", type=int, default=4, help="charging cells = number of AGVs")
     gen.add_argument("--empty-fraction", type=float, default=0.15, help="storage without shelf")
-    gen.add_argument("--seed", type=int, default=0, help="which storage cells start empty")
+    gen.add_argument("--seed", type=seed_type, default=0, help="which storage cells start empty")
     gen.add_argument("--out", default=None, help="write the layout here (default: print it)")
     gen.set_defaults(func=run_generate)
 
 
 def run(args: argparse.Namespace) -> int:
     config = warehouse_config_from_overrides(args.overrides)
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
     results = run_episodes(RandomPolicy(args.seed), args.layout, args.episodes, args.seed, config)
     if args.json:
         print(json.dumps({"episodes": results.episodes, "mean": results.mean()}, indent=2))

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agvmarl.config import from_mapping
+from agvmarl.config import MAX_SEED, from_mapping
 from agvmarl.errors import ConfigError, LayoutError
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.layout import CHARGER, DIRECTIONS, Layout, load_layout
@@ -409,12 +409,18 @@ class WarehouseBatch:
                 self.episode += 1
         else:
             seeds = np.atleast_1d(np.asarray(seed))
+            if not np.issubdtype(seeds.dtype, np.integer):  # floats, or ints past int64
+                raise ConfigError(f"seeds must be integers in 0 … 2**63-1, got {seed!r}")
             if seeds.size == 1 and B > 1:
-                seeds = int(seeds[0]) + np.arange(B)
+                seeds = int(seeds[0]) + np.arange(B, dtype=object)
             if seeds.shape != (B,):
                 raise ValueError(f"reset(seed=...) needs an int or {B} seeds, got {seeds.shape}")
-            if not np.issubdtype(seeds.dtype, np.integer):
-                raise ValueError(f"seeds must be integers, got {seeds.dtype}")
+            low, high = int(seeds.min()), int(seeds.max())
+            if low < 0 or high > MAX_SEED:
+                raise ConfigError(
+                    f"seeds must be in 0 … 2**63-1, got {low if low < 0 else high}"
+                    + (f" (environment b plays seed + b, b < {B})" if B > 1 else "")
+                )
             self.seeds = seeds.astype(np.int64).astype(np.uint64)
             self.episode[:] = 0
             self._explore_rng = np.random.default_rng(int(seeds[0]))

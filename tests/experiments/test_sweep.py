@@ -36,6 +36,8 @@ def test_seeds_and_lists():
     assert sweep.parse_list(" qmix , iql", "algos") == ["qmix", "iql"]
     with pytest.raises(ConfigError):
         sweep.parse_list(",", "algos")
+    with pytest.raises(ConfigError, match="'iql,,vdn' has an empty item"):
+        sweep.parse_list("iql,,vdn", "algos")
 
 
 def test_seed_errors_keep_their_own_message():
@@ -46,6 +48,7 @@ def test_seed_errors_keep_their_own_message():
         ("", "empty list"),
         ("a", "not a count, a list or a range"),
         ("1,0-2", "repeats a seed"),
+        ("-1", "seeds must be >= 0"),
     ):
         with pytest.raises(ConfigError, match=message):
             sweep.parse_seeds(bad)

@@ -11,7 +11,12 @@ from agvmarl.cli import main
 
 @pytest.mark.parametrize(
     ("text", "message"),
-    [("{{{\n", "not valid YAML"), ("- a list\n", "expected a mapping")],
+    [
+        ("{{{\n", "not valid YAML"),
+        ("- a list\n", "expected a mapping"),
+        ("", "config.yaml: empty"),
+        ("algo: iql\nbogus: 1\n", "config.yaml: unknown config key bogus"),
+    ],
 )
 def test_resume_with_a_broken_config(tmp_path: Path, capsys, text: str, message: str) -> None:
     (tmp_path / "config.yaml").write_text(text)

@@ -159,3 +159,36 @@ def test_bound_cli(capsys) -> None:
     assert main(["bound", "--layout", "large", "--set", "n_agents=4"]) == 0
     text = capsys.readouterr().out
     assert text.startswith("throughput bound on large:") and "4 AGVs" in text
+
+
+def test_baseline_never_overwrites_a_learner_run(tmp_path, capsys) -> None:
+    learner = tmp_path / "learner"
+    learner.mkdir()
+    (learner / "config.yaml").write_text("algo: iql\nlayout: small\nseed: 0\n")
+    args = ["baseline", "--planner", "greedy", "--episodes", "1", "--set", "max_steps=5"]
+    assert main([*args, "--out", str(learner)]) == 2
+    assert "holds a learner run" in capsys.readouterr().err
+    assert (learner / "config.yaml").read_text().startswith("algo: iql")
+    (tmp_path / "afile").write_text("x")
+    assert main([*args, "--out", str(tmp_path / "afile")]) == 2
+    assert "a file is there" in capsys.readouterr().err
+    planner_run = tmp_path / "planner"
+    assert main([*args, "--out", str(planner_run)]) == 0
+    assert main([*args, "--out", str(planner_run), "--seed", "1"]) == 0  # a planner run is redone
+    assert yaml.safe_load((planner_run / "config.yaml").read_text())["seed"] == 1
+
+
+@pytest.mark.parametrize(
+    ("name", "options", "message"),
+    [
+        ("whca", {"window": True}, "option window must be an integer, got True"),
+        ("pibt", {"max_depth": 2.5}, "option max_depth must be an integer, got 2.5"),
+        ("greedy", {"seed": 1.5}, "option seed must be an integer, got 1.5"),
+        ("pibt", {"seed": -1}, "option seed must be in 0"),
+        ("greedy", {"patience": "none"}, "option patience must be an integer or null"),
+    ],
+)
+def test_planner_options_of_the_wrong_type_are_named(name, options, message) -> None:
+    with pytest.raises(ConfigError, match=message):
+        make_planner(name, **options)
+    make_planner("greedy", patience=None)  # null is a value patience takes

@@ -173,3 +173,47 @@ def test_set_options_may_be_written_bare_or_as_the_learners_spell_them():
         warehouse_config_from_overrides(["env.max_step=20"])
     with pytest.raises(ConfigError, match="pick_steps"):
         warehouse_config_from_overrides(["pick_steps=many"])
+
+
+@pytest.mark.parametrize(
+    ("seed", "message"),
+    [
+        (-1, "got -1"),
+        (2**63, "must be in 0 … 2\\*\\*63-1"),  # a uint64 to numpy
+        (2**64, "must be integers in 0"),  # past uint64: numpy holds it as an object
+        (2**63 - 1, "environment b plays seed \\+ b"),  # environment 1 would get 2**63
+        ([0, -3], "got -3"),
+        ([0.5, 1.5], "must be integers"),
+    ],
+)
+def test_bad_seeds_are_refused_by_name(seed: object, message: str) -> None:
+    env = WarehouseBatch("small", num_envs=2)
+    with pytest.raises(ConfigError, match=message):
+        env.reset(seed=seed)  # type: ignore[arg-type]
+    env.reset(seed=2**63 - 2)  # the largest first seed of two environments is fine
+
+
+def test_cli_seeds_and_episodes_are_checked(capsys: pytest.CaptureFixture[str]) -> None:
+    from agvmarl.cli import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["simulate", "--seed", "-1"])
+    assert stop.value.code == 2
+    assert "argument --seed: the seed must be in 0 … 2**63-1, got -1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["layout", "generate", "--seed", "x1"])
+    assert "argument --seed: not an integer: 'x1'" in capsys.readouterr().err
+    assert main(["simulate", "--episodes", "0"]) == 2
+    assert "--episodes must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_an_unwritable_output_path_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from agvmarl.cli import main
+
+    (tmp_path / "afile").write_text("x")
+    code = main(["layout", "generate", "--out", str(tmp_path / "afile" / "lay.txt")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith("agvmarl: error:") and "\n" not in err
+    assert "afile" in err and "a file is where a folder must go" in err
