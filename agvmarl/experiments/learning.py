@@ -33,6 +33,23 @@ from agvmarl.experiments.stats import Summary, summarize
 
 
 @dataclass(frozen=True)
+class Measure:
+    """How speed and steadiness are measured (see the module docstring).
+
+    Attributes:
+        metric: the metrics.csv column.
+        fraction: share of the run's gain that counts as learnt.
+        window: evaluations in the trailing mean and in the final value.
+        late_from: share of the run's last training step from which evaluations are late.
+    """
+
+    metric: str = "deliveries"
+    fraction: float = 0.9
+    window: int = 5
+    late_from: float = 0.5
+
+
+@dataclass(frozen=True)
 class RunLearning:
     """Speed and steadiness of one run on one metric.
 
@@ -52,14 +69,9 @@ class RunLearning:
     late_evals: int
 
 
-def run_learning(
-    run: Run,
-    metric: str = "deliveries",
-    fraction: float = 0.9,
-    window: int = 5,
-    late_from: float = 0.5,
-) -> RunLearning:
-    """Speed and steadiness of ``run`` on ``metric`` (see the module docstring)."""
+def run_learning(run: Run, measure: Measure = Measure()) -> RunLearning:
+    """Speed and steadiness of ``run`` as ``measure`` defines them."""
+    metric, fraction, window = measure.metric, measure.fraction, measure.window
     steps = run.metrics.get("training_step", np.empty(0))
     y = run.metrics.get(metric, np.full(steps.shape, math.nan))
     final = final_values(run, metric, window)
@@ -76,7 +88,7 @@ def run_learning(
         if tail.size and direction * (float(tail.mean()) - threshold) >= 0.0:
             reached = float(steps[i])
             break
-    late = y[(steps >= late_from * steps[-1]) & finite]
+    late = y[(steps >= measure.late_from * steps[-1]) & finite]
     late_sd = float(late.std(ddof=1)) if late.size > 1 else math.nan
     return RunLearning(run, final, reached, late_sd, int(late.size))
 
@@ -93,12 +105,7 @@ class LearningRow:
 
 
 def learning_table(
-    runs: Sequence[Run],
-    metric: str = "deliveries",
-    fraction: float = 0.9,
-    window: int = 5,
-    late_from: float = 0.5,
-    confidence: float = 0.95,
+    runs: Sequence[Run], measure: Measure = Measure(), confidence: float = 0.95
 ) -> list[LearningRow]:
     """Per layout and learner algorithm: each run's :func:`run_learning` and their summary."""
     rows = []
@@ -107,7 +114,7 @@ def learning_table(
             if group[0].is_planner:
                 continue
             ordered = sorted(group, key=lambda r: (r.seed is None, r.seed or 0, str(r.path)))
-            per_run = [run_learning(r, metric, fraction, window, late_from) for r in ordered]
+            per_run = [run_learning(r, measure) for r in ordered]
             rows.append(
                 LearningRow(
                     layout,
@@ -133,16 +140,12 @@ def _mean_ci(s: Summary, digits: int) -> str:
 
 
 def learning_markdown(
-    rows: Sequence[LearningRow],
-    metric: str = "deliveries",
-    fraction: float = 0.9,
-    window: int = 5,
-    late_from: float = 0.5,
-    note: str = "",
+    rows: Sequence[LearningRow], measure: Measure = Measure(), note: str = ""
 ) -> str:
     """The table as Markdown: speed and steadiness (mean ± 95 % CI, then per seed), finals."""
-    pct = f"{100 * fraction:g} %"
-    late_pct = f"{100 * late_from:g} %"
+    pct = f"{100 * measure.fraction:g} %"
+    late_pct = f"{100 * measure.late_from:g} %"
+    window = measure.window
     head = [
         "layout",
         "algorithm",
@@ -167,7 +170,7 @@ def learning_markdown(
             ", ".join(_num(p.final, 1) for p in r.runs),
         ]
         lines.append("| " + " | ".join(cells) + " |")
-    label = METRIC_LABELS.get(metric, metric)
+    label = METRIC_LABELS.get(measure.metric, measure.metric)
     lines.append("")
     lines.append(
         f"On {label}. Steps to {pct}: the first training step at which the mean of the last "
@@ -181,11 +184,7 @@ def learning_markdown(
 
 
 def write_learning_csv(
-    rows: Sequence[LearningRow],
-    path: str | Path,
-    metric: str = "deliveries",
-    fraction: float = 0.9,
-    late_from: float = 0.5,
+    rows: Sequence[LearningRow], path: str | Path, measure: Measure = Measure()
 ) -> Path:
     """One line per run: its final value, steps to ``fraction``, late sd and late evals."""
     path = Path(path)
@@ -210,11 +209,11 @@ def write_learning_csv(
                     r.layout,
                     r.algo,
                     "" if p.run.seed is None else p.run.seed,
-                    metric,
+                    measure.metric,
                     p.final,
-                    fraction,
+                    measure.fraction,
                     p.steps_to_fraction,
-                    late_from,
+                    measure.late_from,
                     p.late_sd,
                     p.late_evals,
                 ]

@@ -19,7 +19,12 @@ from typing import Any
 
 import numpy as np
 
-from agvmarl.experiments.learning import learning_markdown, learning_table, write_learning_csv
+from agvmarl.experiments.learning import (
+    Measure,
+    learning_markdown,
+    learning_table,
+    write_learning_csv,
+)
 from agvmarl.experiments.runs import (
     HIGHER_IS_BETTER,
     METRIC_LABELS,
@@ -658,12 +663,13 @@ def plot_results(
     else:  # no stale comparison from an earlier call may outlive its reference
         for name in ("compare.md", "compare.csv"):
             (tables_dir / name).unlink(missing_ok=True)
-    learning = learning_table(complete, window=final_window, confidence=confidence)
+    measure = Measure(window=final_window)
+    learning = learning_table(complete, measure, confidence)
     if learning:
         md = tables_dir / "learning.md"
-        md.write_text(learning_markdown(learning, window=final_window, note=note))
+        md.write_text(learning_markdown(learning, measure, note))
         written.append(md)
-        written.append(write_learning_csv(learning, tables_dir / "learning.csv"))
+        written.append(write_learning_csv(learning, tables_dir / "learning.csv", measure))
     else:  # planners only: no learning table, and none left from an earlier call
         for name in ("learning.md", "learning.csv"):
             (tables_dir / name).unlink(missing_ok=True)

@@ -37,10 +37,10 @@ def test_speed_and_steadiness_by_hand(tmp_path):
     assert got.steps_to_fraction == 80.0
     assert got.late_sd == pytest.approx(2.0) and got.late_evals == 5
     # Half the gain (5) is first covered by the trailing mean at step 50 (mean 6; 40 gives 4).
-    assert learning.run_learning(run, fraction=0.5).steps_to_fraction == 50.0
+    assert learning.run_learning(run, learning.Measure(fraction=0.5)).steps_to_fraction == 50.0
     # A window of 1 sets both the final (the last value, 8) and the trailing mean (the raw
     # value): 90 % of the gain is 7.2, first passed at step 40 (8).
-    one = learning.run_learning(run, window=1)
+    one = learning.run_learning(run, learning.Measure(window=1))
     assert one.final == 8.0 and one.steps_to_fraction == 40.0
 
 
@@ -50,10 +50,12 @@ def test_a_falling_metric_and_a_missing_first_value(tmp_path):
     # 22.5, 17.5, 13.5 -> reached at step 50.
     falling = [math.nan, 30, 25, 20, 15, 12, 12, 12, 12, 12]
     run = read_run(make(tmp_path, "iql", 0, RISING, path_length=falling))
-    got = learning.run_learning(run, "avg_path_length", window=2)
+    got = learning.run_learning(run, learning.Measure("avg_path_length", window=2))
     assert got.final == pytest.approx(12.0) and got.steps_to_fraction == 50.0
     assert got.late_sd == 0.0
-    nothing = learning.run_learning(run, "episode_reward")  # column empty in this run
+    nothing = learning.run_learning(
+        run, learning.Measure("episode_reward")
+    )  # column empty in this run
     assert math.isnan(nothing.steps_to_fraction) and nothing.late_evals == 0
 
 
