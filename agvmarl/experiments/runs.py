@@ -231,7 +231,8 @@ def find_runs(root: str | Path) -> list[Run]:
     """
     root = Path(root)
     if not root.is_dir():
-        raise AgvmarlError(f"{root}: no such directory")
+        what = "a file, not a results folder" if root.exists() else "no such directory"
+        raise AgvmarlError(f"{root}: {what}")
     found: list[Run] = []
     for dirpath, dirnames, filenames in os.walk(root):
         if "config.yaml" in filenames and "metrics.csv" in filenames:

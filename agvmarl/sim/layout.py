@@ -261,6 +261,12 @@ def load_layout(spec: str | Path | Layout) -> Layout:
         text = resources.files("agvmarl.layouts").joinpath(f"{text_spec}.txt").read_text()
         return parse_layout(text, name=text_spec)
     path = Path(text_spec)
+    if not text_spec.strip():
+        raise LayoutError(
+            "layout", f"empty name; a built-in ({', '.join(BUILTIN_LAYOUTS)}) or a file"
+        )
+    if path.is_dir():
+        raise LayoutError(text_spec, "a folder, not a layout file")
     if not path.is_file():
         raise LayoutError(
             text_spec,

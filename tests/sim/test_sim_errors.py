@@ -217,3 +217,10 @@ def test_an_unwritable_output_path_is_one_line(
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.startswith("agvmarl: error:") and "\n" not in err
     assert "afile" in err and "a file is where a folder must go" in err
+
+
+def test_layout_names_that_are_empty_or_a_folder(tmp_path: Path) -> None:
+    with pytest.raises(LayoutError, match="empty name"):
+        load_layout("")
+    with pytest.raises(LayoutError, match="a folder, not a layout file"):
+        load_layout(str(tmp_path))
