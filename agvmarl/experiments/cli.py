@@ -57,7 +57,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("plot", help="learning curves with 95%% CI and final-performance tables")
     p.add_argument("results", help="results directory (folder with run directories below it)")
-    p.add_argument("--out", default=None, help="figure folder (default RESULTS/figures)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="figure folder (default RESULTS/figures); the tables go to RESULTS/tables",
+    )
     p.add_argument("--smooth", type=int, default=1, help="moving average over N evaluations")
     p.add_argument(
         "--final-window",
@@ -390,6 +394,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
     if bad or not formats:
         raise ConfigError(f"--format: {args.format!r}; choose from png, svg, pdf")
     _check_windows(args)
+    if args.out and Path(args.out).suffix.lower() in (".png", ".svg", ".pdf"):
+        raise ConfigError(f"--out {args.out}: a folder for the figures, not a file name")
     for path in plot_results(
         args.results,
         args.out,

@@ -105,3 +105,9 @@ def test_a_run_without_evaluations_is_named_and_left_out(tmp_path):
     md = (tmp_path / "tables/final.md").read_text()
     assert "| small | iql | 1 |" in md
     assert "Left out, no evaluations in metrics.csv: small/iql seed 1" in md
+
+
+def test_plot_out_is_a_folder(results_dir, tmp_path, capsys):
+    err = _error(["plot", str(results_dir), "--out", str(tmp_path / "curves.png")], capsys)
+    assert "a folder for the figures, not a file name" in err
+    assert not (tmp_path / "curves.png").exists()
