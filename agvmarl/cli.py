@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -62,6 +63,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.close()
         return 0
     except OSError as exc:  # a path that cannot be read or written: name it, no traceback
+        if os.environ.get("AGVMARL_TRACEBACK"):  # for bug reports: the whole story
+            raise
         print(f"agvmarl: error: {os_error_text(exc)}", file=sys.stderr)
         return 2
 

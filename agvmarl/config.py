@@ -8,6 +8,7 @@ unknown keys and values of the wrong type with a :class:`ConfigError` naming the
 from __future__ import annotations
 
 import dataclasses
+import re
 import types
 import typing
 from collections.abc import Iterable, Mapping
@@ -155,7 +156,13 @@ def parse_override(text: str) -> tuple[str, Any]:
         value = yaml.safe_load(raw) if raw.strip() else ""
     except yaml.YAMLError:
         value = raw
+    if isinstance(value, str) and _FLOAT_TEXT.fullmatch(value.strip()):
+        value = float(value)  # YAML 1.1 reads 1e-3 (no dot) as a string
     return key, value
+
+
+# Scientific notation without a dot, e.g. 1e-3 or 5E4: a number to any user.
+_FLOAT_TEXT = re.compile(r"[-+]?\d+[eE][-+]?\d+")
 
 
 def nest(pairs: Iterable[tuple[str, Any]]) -> dict[str, Any]:

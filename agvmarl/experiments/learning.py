@@ -7,8 +7,9 @@ table answers "how good in the end"; this table answers the rest, per run, on on
 - **speed**: the first training step at which the trailing mean of ``window`` evaluations
   has covered ``fraction`` of the run's gain, from its first finite evaluation to its final
   performance (:func:`~agvmarl.experiments.runs.final_values`). Measuring the gain rather
-  than a fraction of the final value works for metrics that fall (path length) or start
-  negative (reward) as well as for deliveries, which start near 0;
+  than a fraction of the final value works for metrics that improve by falling (path
+  length) or start negative (reward) as well as for deliveries, which start near 0. A run
+  whose final value is no better than its first has no gain: NaN, shown as "–";
 - **steadiness**: the standard deviation of the metric over the evaluations from
   ``late_from`` of the run's last training step on (its second half by default). Noise
   between evaluations and any late drift both count;
@@ -28,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agvmarl.experiments.runs import METRIC_LABELS, Run, final_values, group_runs
+from agvmarl.experiments.runs import HIGHER_IS_BETTER, METRIC_LABELS, Run, final_values, group_runs
 from agvmarl.experiments.stats import Summary, summarize
 
 
@@ -80,9 +81,11 @@ def run_learning(run: Run, measure: Measure = Measure()) -> RunLearning:
         return RunLearning(run, final, math.nan, math.nan, 0)
     start = float(y[finite][0])
     threshold = start + fraction * (final - start)
-    direction = 1.0 if final >= start else -1.0
+    direction = 1.0 if HIGHER_IS_BETTER.get(metric, True) else -1.0
     reached = math.nan
-    for i in range(y.size):
+    # A run that did not improve has no gain to cover: "not reached", never "fastest".
+    improved = direction * (final - start) > 0
+    for i in range(y.size if improved else 0):
         tail = y[max(0, i - window + 1) : i + 1]
         tail = tail[np.isfinite(tail)]
         if tail.size and direction * (float(tail.mean()) - threshold) >= 0.0:
@@ -177,6 +180,7 @@ def learning_markdown(
         f"{window} evaluations has covered {pct} of the run's gain, from its first evaluation "
         f"to its final performance (mean of its last {window} evaluations). Late sd: the "
         f"standard deviation of the evaluations from {late_pct} of the run's training on. "
+        "A run that ends no better than it started has no gain to cover (–). "
         "Mean ± half width of the 95 % Student-t interval over seeds; the per-seed values "
         "are in the order of the seeds column." + (f" {note}" if note else "")
     )

@@ -81,6 +81,10 @@ def parse_list(text: str, what: str) -> list[str]:
     return items
 
 
+MAX_RUN_SEED = 2**31 - 1  # what TrainConfig.seed allows
+MAX_SEED_COUNT = 10_000
+
+
 def parse_seeds(text: str) -> list[int]:
     """``"5"`` → seeds 0…4; ``"0,3,7"`` → those; ``"2-4"`` → 2, 3, 4."""
     text = text.strip()
@@ -89,12 +93,16 @@ def parse_seeds(text: str) -> list[int]:
             count = int(text)
             if count < 1:
                 raise ConfigError("--seeds: need at least one seed")
+            if count > MAX_SEED_COUNT:
+                raise ConfigError(f"--seeds: {count} runs per cell; at most {MAX_SEED_COUNT}")
             return list(range(count))
         seeds: list[int] = []
         for part in parse_list(text, "seeds"):
             if "-" in part[1:]:
-                lo, hi = part.split("-", 1)
-                seeds.extend(range(int(lo), int(hi) + 1))
+                lo, hi = (int(v) for v in part.split("-", 1))
+                if hi - lo + 1 > MAX_SEED_COUNT:
+                    raise ConfigError(f"--seeds: {part} is over {MAX_SEED_COUNT} seeds")
+                seeds.extend(range(lo, hi + 1))
             else:
                 seeds.append(int(part))
     except ConfigError:  # a ValueError too, but its message already says what is wrong
@@ -105,6 +113,8 @@ def parse_seeds(text: str) -> list[int]:
         raise ConfigError(f"--seeds: {text!r} repeats a seed or is empty")
     if min(seeds) < 0:
         raise ConfigError(f"--seeds: {text!r}: seeds must be >= 0 (got {min(seeds)})")
+    if max(seeds) > MAX_RUN_SEED:  # a learner's episode seeds are seed * 10**7 + k (int64)
+        raise ConfigError(f"--seeds: {text!r}: run seeds must be <= 2**31-1")
     return seeds
 
 

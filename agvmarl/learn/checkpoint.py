@@ -39,7 +39,7 @@ def resolve_device(name: str | torch.device) -> torch.device:
         raise ConfigError(f"device {name!r} requested but torch finds no CUDA GPU")
     if name.startswith("cuda:") and int(name[5:]) >= torch.cuda.device_count():
         raise ConfigError(f"device {name!r}: torch sees {torch.cuda.device_count()} CUDA GPU(s)")
-    if name == "mps" and not torch.backends.mps.is_available():
+    if name.startswith("mps") and not torch.backends.mps.is_available():
         raise ConfigError("device 'mps' requested but it is not available")
     return torch.device(name)
 

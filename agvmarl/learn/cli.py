@@ -117,16 +117,14 @@ def run_train(args: argparse.Namespace) -> int:
 
             raise CheckpointError(f"{out}: no run to resume (no config.yaml)")
         base = load_yaml_mapping(cfg_path)
-        if args.algo is not None and args.algo != base.get("algo"):
-            raise ConfigError(
-                f"--resume: the run in {out} is {base.get('algo')!r}, not {args.algo!r}"
-            )
         if not base:
             raise ConfigError(f"{cfg_path}: empty; cannot resume a run without its config")
         try:
             kept = to_mapping(resolve_config(base=base))
         except ConfigError as exc:
             raise ConfigError(f"{cfg_path}: {exc}") from None
+        if args.algo is not None and args.algo != kept["algo"]:
+            raise ConfigError(f"--resume: the run in {out} is {kept['algo']!r}, not {args.algo!r}")
         cfg = resolve_config(base=base, preset=args.preset, overrides=overrides)
         changed = [
             f"{key} {kept_value!r} -> {new_value!r}"

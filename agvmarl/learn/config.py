@@ -183,9 +183,9 @@ class TrainConfig:
 
 
 def check_device(device: str) -> str:
-    """``device`` if torch could mean it (cpu, cuda, cuda:N, mps), else a ConfigError."""
-    if not isinstance(device, str) or not re.fullmatch(r"cpu|mps|cuda(:\d+)?", device):
-        raise ConfigError(f"device must be cpu, cuda, cuda:N or mps; got {device!r}")
+    """``device`` if torch could mean it (cpu, cuda, mps, each with an optional :N)."""
+    if not isinstance(device, str) or not re.fullmatch(r"(cpu|mps|cuda)(:\d+)?", device):
+        raise ConfigError(f"device must be cpu, cuda, cuda:N or mps (:N allowed); got {device!r}")
     return device
 
 

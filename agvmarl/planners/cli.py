@@ -24,7 +24,7 @@ from typing import Any
 import yaml
 
 from agvmarl.cli import add_overrides_argument, seed_type
-from agvmarl.config import load_yaml_mapping, parse_override, to_mapping
+from agvmarl.config import MAX_SEED, load_yaml_mapping, parse_override, to_mapping
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.planners import make_planner, planner_names
 from agvmarl.planners.bound import throughput_bound
@@ -100,6 +100,11 @@ def run_baseline(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {args.seed}")
     first = first_episode_seed(args.seed, args.episodes)
+    if first + args.episodes - 1 > MAX_SEED:
+        raise ConfigError(
+            f"--seed {args.seed}: its episodes would play seeds {args.seed}*{args.episodes} … "
+            "past 2**63-1; use a smaller run seed"
+        )
     config = _warehouse_config(args.overrides)
     options = _planner_options(args.options)
     planner = make_planner(args.planner, **options)
@@ -154,9 +159,7 @@ def _check_out(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: a file is there, not a run directory")
     config = out / "config.yaml"
-    if (out / "checkpoints").exists() or (
-        config.is_file() and "planner" not in load_yaml_mapping(config)
-    ):
+    if (out / "checkpoints").exists() or (config.is_file() and "algo" in load_yaml_mapping(config)):
         raise ConfigError(
             f"--out {out} holds a learner run; a planner run would overwrite it (use another --out)"
         )

@@ -111,3 +111,15 @@ def test_plot_out_is_a_folder(results_dir, tmp_path, capsys):
     err = _error(["plot", str(results_dir), "--out", str(tmp_path / "curves.png")], capsys)
     assert "a folder for the figures, not a file name" in err
     assert not (tmp_path / "curves.png").exists()
+
+
+def test_seed_lists_stay_within_what_runs_accept():
+    from agvmarl.errors import ConfigError
+    from agvmarl.experiments.sweep import parse_seeds
+
+    with pytest.raises(ConfigError, match="run seeds must be <= 2\\*\\*31-1"):
+        parse_seeds("2147483648,5")
+    with pytest.raises(ConfigError, match="at most 10000"):
+        parse_seeds("3000000000")  # a count: would have built a 3-billion-item list
+    with pytest.raises(ConfigError, match="over 10000 seeds"):
+        parse_seeds("0-3000000000")

@@ -59,6 +59,18 @@ def test_a_falling_metric_and_a_missing_first_value(tmp_path):
     assert math.isnan(nothing.steps_to_fraction) and nothing.late_evals == 0
 
 
+def test_a_run_that_does_not_improve_has_no_speed(tmp_path):
+    flat = read_run(make(tmp_path, "iql", 0, [1] * 10))
+    assert math.isnan(learning.run_learning(flat).steps_to_fraction)
+    # Deliveries falling from 20 to 1: a decline is no gain, however fast it happens.
+    worse = read_run(make(tmp_path, "iql", 1, [20, 5, 3, 2, 2, 1, 1, 1, 1, 1]))
+    assert math.isnan(learning.run_learning(worse).steps_to_fraction)
+    # Path length rising is getting worse too.
+    rising_path = read_run(make(tmp_path, "iql", 2, RISING, path_length=[10 + v for v in RISING]))
+    measure = learning.Measure("avg_path_length")
+    assert math.isnan(learning.run_learning(rising_path, measure).steps_to_fraction)
+
+
 def test_the_table_summarises_seeds_and_leaves_out_planners(tmp_path):
     make(tmp_path, "iql", 0, RISING)
     # 10x the first run: reached at step 80 too, late sd 20.

@@ -74,7 +74,7 @@ def test_a_resumed_config_keeps_its_own_values_over_the_algo_preset() -> None:
     ("overrides", "message"),
     [
         ({"buffer_size": 10}, "learning_starts \\(16\\) must be <= buffer_size \\(10\\)"),
-        ({"device": "cudaa"}, "device must be cpu, cuda, cuda:N or mps; got 'cudaa'"),
+        ({"device": "cudaa"}, "device must be cpu, cuda, cuda:N or mps .*; got 'cudaa'"),
         ({"seed": -1}, "seed must be in 0"),
         ({"seed": 2**31}, "seed must be in 0"),
     ],
@@ -139,3 +139,36 @@ def test_eval_says_why_there_is_nothing_to_load(
     collected.mkdir()
     (collected / "config.yaml").write_text("algo: iql\nlayout: small\nseed: 0\n")
     assert "a collected copy" in _error(["eval", str(collected)], capsys)
+
+
+def test_cpu_and_mps_take_an_index_like_cuda() -> None:
+    assert resolve_config("iql", overrides={"device": "cpu:0"}).device == "cpu:0"
+
+
+def test_scientific_notation_on_the_command_line_is_a_number() -> None:
+    from agvmarl.config import parse_override
+
+    assert parse_override("lr=1e-3") == ("lr", 0.001)  # YAML 1.1 alone reads a string
+    assert resolve_config("iql", overrides=dict([parse_override("lr=1e-3")])).lr == 0.001
+
+
+def test_resume_with_algo_on_an_empty_config_says_it_is_empty(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "config.yaml").write_text("")
+    err = _error(["train", "--algo", "iql", "--out", str(tmp_path), "--resume"], capsys)
+    assert "config.yaml: empty" in err
+
+
+def test_the_sweeps_own_resume_command_is_accepted(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    out = tmp_path / "run"
+    sets = [f"--set={k}={json.dumps(v)}" for k, v in TINY.items() if k != "env"]
+    argv = ["train", "--algo", "qmix", "--layout", "small", "--seed", "3", "--preset", "quick"]
+    argv += [*sets, "--set", "env.max_steps=20", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    assert main([*argv, "--resume"]) == 0, capsys.readouterr().err

@@ -192,3 +192,8 @@ def test_planner_options_of_the_wrong_type_are_named(name, options, message) -> 
     with pytest.raises(ConfigError, match=message):
         make_planner(name, **options)
     make_planner("greedy", patience=None)  # null is a value patience takes
+
+
+def test_baseline_names_a_run_seed_whose_episodes_overflow(capsys) -> None:
+    assert main(["baseline", "--planner", "greedy", "--seed", str(2**63 - 1)]) == 2
+    assert "--seed 9223372036854775807: its episodes would play seeds" in capsys.readouterr().err
