@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
 from collections.abc import Sequence
 
-from agvmarl.config import check_seed
+# Only light imports here: the layers' modules (numpy, torch) load in build_parser, while
+# stop signals are held (see main).
 from agvmarl.errors import AgvmarlError, ConfigError
 
 # Modules with a ``register(subparsers)`` function that adds subcommands whose handler is
@@ -30,6 +32,8 @@ def add_overrides_argument(parser: argparse.ArgumentParser, help: str) -> None:
 
 def seed_type(text: str) -> int:
     """argparse type of every ``--seed``: an integer in 0 … 2**63 − 1."""
+    from agvmarl.config import check_seed
+
     try:
         return check_seed(int(text), "the seed")
     except ValueError as exc:  # int() of a non-number, or ConfigError (a ValueError too)
@@ -48,10 +52,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_STOP_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    # A stop (Ctrl-C, a sweep's SIGINT) that lands while numpy or torch are still importing
+    # surfaces as a traceback from inside them, or even as an ImportError. Hold stop signals
+    # until the parser is built; one that came meanwhile is then taken below, like any other.
+    held = hasattr(signal, "pthread_sigmask")
+    if held:
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
     try:
+        try:
+            parser = build_parser()
+        finally:
+            if held:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        args = parser.parse_args(argv)
         return int(args.func(args) or 0)
     except AgvmarlError as exc:
         print(f"agvmarl: error: {exc}", file=sys.stderr)

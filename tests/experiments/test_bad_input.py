@@ -123,3 +123,23 @@ def test_seed_lists_stay_within_what_runs_accept():
         parse_seeds("3000000000")  # a count: would have built a 3-billion-item list
     with pytest.raises(ConfigError, match="over 10000 seeds"):
         parse_seeds("0-3000000000")
+
+
+@pytest.mark.skipif(not hasattr(__import__("signal"), "pthread_sigmask"), reason="POSIX only")
+def test_a_stop_during_start_up_is_an_ordinary_interrupt(monkeypatch, capsys):
+    # A sweep's SIGINT can reach a run while numpy or torch are still importing; it must
+    # end the run like any Ctrl-C ("agvmarl: interrupted", 130), not as a traceback.
+    import os
+    import signal
+
+    import agvmarl.cli
+
+    real = agvmarl.cli.build_parser
+
+    def interrupted_while_importing():
+        os.kill(os.getpid(), signal.SIGINT)
+        return real()
+
+    monkeypatch.setattr(agvmarl.cli, "build_parser", interrupted_while_importing)
+    assert agvmarl.cli.main(["layout", "show", "small"]) == 130
+    assert "agvmarl: interrupted" in capsys.readouterr().err
