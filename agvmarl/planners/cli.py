@@ -97,8 +97,6 @@ def first_episode_seed(run_seed: int, episodes: int) -> int:
 def run_baseline(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
-    if args.seed < 0:
-        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
     first = first_episode_seed(args.seed, args.episodes)
     if first + args.episodes - 1 > MAX_SEED:
         raise ConfigError(
