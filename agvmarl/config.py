@@ -25,6 +25,8 @@ T = TypeVar("T")
 
 # numpy seeds any integer >= 0; int64 keeps seeds storable everywhere (arrays, CSV, YAML).
 MAX_SEED = 2**63 - 1
+# A learner run's seed: its episode seeds are seed * 10**7 + k, which must stay <= MAX_SEED.
+MAX_RUN_SEED = 2**31 - 1
 
 
 def check_seed(value: int, what: str = "seed") -> int:

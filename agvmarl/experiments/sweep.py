@@ -29,7 +29,7 @@ from typing import Any
 
 import yaml
 
-from agvmarl.config import load_yaml_mapping, parse_override
+from agvmarl.config import MAX_RUN_SEED, load_yaml_mapping, parse_override
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.experiments.runs import layout_name, read_status
 from agvmarl.sim.layout import load_layout
@@ -81,7 +81,6 @@ def parse_list(text: str, what: str) -> list[str]:
     return items
 
 
-MAX_RUN_SEED = 2**31 - 1  # what TrainConfig.seed allows
 MAX_SEED_COUNT = 10_000
 
 

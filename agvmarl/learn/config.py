@@ -22,7 +22,7 @@ from typing import Any, Literal
 
 import yaml
 
-from agvmarl.config import from_mapping, merge, nest, to_mapping
+from agvmarl.config import MAX_RUN_SEED, from_mapping, merge, nest, to_mapping
 from agvmarl.errors import ConfigError
 
 MIXERS = ("none", "vdn", "qmix")
@@ -168,7 +168,7 @@ class TrainConfig:
                     f"{name} must be positive channel counts, got {getattr(self, name)}"
                 )
         check_device(self.device)
-        if not 0 <= self.seed < 2**31:  # episode seeds are seed * 10**7 + k, kept in int64
+        if not 0 <= self.seed <= MAX_RUN_SEED:
             raise ConfigError(f"seed must be in 0 … 2**31-1, got {self.seed}")
         if self.learning_starts > self.buffer_size:  # else the buffer never holds enough
             raise ConfigError(
