@@ -544,10 +544,12 @@ def cmd_collect(args: argparse.Namespace) -> int:
         if action in ("copied", "differs"):
             name = f"{run.layout}/{run.algo}/seed{run.seed}"
             print(f"{action:8s} {name}" + (" (kept; --force replaces it)" * (action == "differs")))
+        elif action == "unreadable":
+            print(f"skipped  {run.status['problem']}; the run was not copied", file=sys.stderr)
     print(", ".join(f"{n} {a}" for a, n in sorted(counts.items())) + f" -> {args.dest}")
     if counts.get("unfinished"):
         print("(unfinished runs are not copied; --unfinished copies them as they are)")
-    return 1 if counts.get("differs") else 0
+    return 1 if counts.get("differs") or counts.get("unreadable") else 0
 
 
 def _check_planners(names: Sequence[str]) -> None:

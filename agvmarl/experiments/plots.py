@@ -162,14 +162,17 @@ def left_out_note(runs: Sequence[Run]) -> str:
         + f" ({r.state}"
         + (f" at step {r.metrics['training_step'][-1]:.0f})" if r.n_evals else ")")
         for r in runs
-        if r.unfinished
+        if r.unfinished and r.state != "unreadable"
     ]
+    damaged = [f"{_run_name(r)} ({r.status['problem']})" for r in runs if r.state == "unreadable"]
     empty = [f"{_run_name(r)} ({r.path / 'metrics.csv'})" for r in runs if _is_empty(r)]
     parts = []
     if unfinished:
         parts.append("Left out, not finished: " + "; ".join(unfinished) + ".")
     if empty:
         parts.append("Left out, no evaluations in metrics.csv: " + "; ".join(empty) + ".")
+    if damaged:
+        parts.append("Left out, status.json unreadable: " + "; ".join(damaged) + ".")
     return " ".join(parts)
 
 

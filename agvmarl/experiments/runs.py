@@ -66,7 +66,7 @@ class Run:
         algo: the learner's algorithm, or ``planner:NAME`` for a planner baseline.
         layout: the layout name (a file path's stem for custom layouts).
         seed: the run's seed, or None if the config has none.
-        status: ``status.json`` parsed (empty when missing).
+        status: ``status.json`` parsed (empty when missing; see :func:`read_status`).
         metrics: column name → float array, one value per evaluation row.
     """
 
@@ -112,13 +112,27 @@ def final_values(run: Run, metric: str, window: int = 5) -> float:
 
 
 def read_status(run_dir: str | Path) -> dict[str, Any]:
-    """``status.json`` of a run directory, or ``{}`` if it is missing or unreadable."""
+    """``status.json`` of a run directory; ``{}`` if it is missing.
+
+    One that is there but cannot be read, or is not a JSON object, reads as
+    ``{"state": "unreadable", "problem": "<path>: <why>"}``: such a run may or may not have
+    finished, so it is left out of tables (and named) rather than taken as final. Trainers
+    write the file atomically, so this is damage, not a run caught mid-write.
+    """
     path = Path(run_dir) / "status.json"
+    if not path.exists():
+        return {}
     try:
         data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-    return data if isinstance(data, dict) else {}
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+    except (UnicodeDecodeError, ValueError):
+        why = "not valid JSON"
+    else:
+        if isinstance(data, dict):
+            return data
+        why = f"not a JSON object ({type(data).__name__})"
+    return {"state": "unreadable", "problem": f"{path}: {why}"}
 
 
 def read_config(run_dir: str | Path) -> dict[str, Any]:
@@ -131,17 +145,14 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
 
 
 def _to_float(text: str) -> float:
+    """A metrics cell as a float: empty is NaN; ValueError if it is not a number."""
     text = text.strip()
-    if not text:
-        return math.nan
-    try:
-        return float(text)
-    except ValueError:
-        return math.nan
+    return float(text) if text else math.nan
 
 
 def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
-    """Columns of a ``metrics.csv`` as float arrays (empty cells and ``nan`` become NaN).
+    """Columns of a ``metrics.csv`` as float arrays (empty cells and ``nan`` become NaN; any
+    other cell that is not a number is an AgvmarlError naming its line and column).
 
     Rows are sorted by ``training_step`` and a repeated step keeps its last row, so a run that
     was resumed and re-evaluated a step does not count it twice.
@@ -159,10 +170,18 @@ def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
         raise AgvmarlError(f"{path}: cannot read ({exc.strerror})") from exc
     except (UnicodeDecodeError, csv.Error) as exc:
         raise AgvmarlError(f"{path}: not a text CSV file ({type(exc).__name__})") from None
-    columns = {
-        name: np.array([_to_float(r.get(name) or "") for r in rows], dtype=float)
-        for name in reader.fieldnames
-    }
+    columns: dict[str, np.ndarray] = {}
+    for name in reader.fieldnames:
+        values = np.empty(len(rows))
+        for i, row in enumerate(rows):
+            cell = row.get(name) or ""
+            try:
+                values[i] = _to_float(cell)
+            except ValueError:
+                raise AgvmarlError(
+                    f"{path}: line {i + 2}, column {name}: {cell!r} is not a number"
+                ) from None
+        columns[name] = values
     steps = columns["training_step"]
     keep = np.isfinite(steps)
     if not keep.all():
@@ -316,7 +335,7 @@ def warehouse_config(config: Mapping[str, Any]) -> WarehouseConfig:
 
 
 # What of a run directory is kept in a repository: small text files, no checkpoints.
-UNFINISHED_STATES = ("running", "interrupted")
+UNFINISHED_STATES = ("running", "interrupted", "unreadable")
 KEPT_FILES = ("config.yaml", "metrics.csv", "status.json")
 
 
@@ -328,7 +347,8 @@ def collect_runs(
 
     Only finished runs are copied unless ``include_unfinished``. A run already in ``dest``
     with other contents is left alone unless ``force``. Returns ``(run, action)`` pairs,
-    action one of ``copied``, ``same``, ``unfinished``, ``differs``.
+    action one of ``copied``, ``same``, ``unfinished``, ``differs``, ``unreadable`` (its
+    ``status.json`` is damaged: ``run.status["problem"]`` says how).
     """
     import shutil
 
@@ -338,7 +358,10 @@ def collect_runs(
         raise AgvmarlError(f"collect: {dest} lies inside {source}; collect into another folder")
     out: list[tuple[Run, str]] = []
     for run in find_runs(source):
-        if run.status.get("state") != "finished" and not include_unfinished:
+        if run.state == "unreadable":  # not even --unfinished copies a damaged file
+            out.append((run, "unreadable"))
+            continue
+        if run.state != "finished" and not include_unfinished:
             out.append((run, "unfinished"))
             continue
         if run.seed is None:

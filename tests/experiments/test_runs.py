@@ -111,3 +111,47 @@ def test_collect_copies_small_files_of_finished_runs_only(tmp_path):
         text=True,
     )
     assert proc.returncode == 0 and "copied   small/iql/seed0" in proc.stdout, proc.stdout
+
+
+@pytest.mark.parametrize(
+    ("content", "why"), [(b"{trunc", "not valid JSON"), (b"[1, 2]", "not a JSON object (list)")]
+)
+def test_a_damaged_status_json_is_named_and_the_run_left_out(tmp_path, content, why):
+    from agvmarl.experiments.plots import left_out_note
+    from agvmarl.experiments.runs import collect_runs
+
+    rows = [{"training_step": 0, "deliveries": 1.0}, {"training_step": 10, "deliveries": 5.0}]
+    src = tmp_path / "src"
+    write_run(src / "a", {"algo": "qmix", "layout": "small", "seed": 3}, rows)
+    damaged = write_run(src / "b", {"algo": "iql", "layout": "small", "seed": 0}, rows)
+    (damaged / "status.json").write_bytes(content)
+    run = read_run(damaged)
+    assert run.state == "unreadable" and run.unfinished
+    assert run.status["problem"] == f"{damaged / 'status.json'}: {why}"
+    # Not even --unfinished copies it: whether it finished is unknown.
+    actions = {r.algo: a for r, a in collect_runs(src, tmp_path / "dest", include_unfinished=True)}
+    assert actions == {"qmix": "copied", "iql": "unreadable"}
+    assert left_out_note(find_runs(src)) == (
+        f"Left out, status.json unreadable: small/iql seed 0 ({run.status['problem']})."
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "agvmarl.cli", "collect", str(src), str(tmp_path / "d2")],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 1, proc.stdout
+    assert f"skipped  {run.status['problem']}" in proc.stderr
+
+
+def test_a_missing_status_json_is_not_damage(tmp_path):
+    run_dir = write_run(tmp_path / "r", {"algo": "iql", "layout": "small", "seed": 0}, [])
+    (run_dir / "status.json").unlink()
+    run = read_run(run_dir)
+    assert run.status == {} and run.state == "unknown" and not run.unfinished
+
+
+def test_a_cell_that_is_not_a_number_is_named(tmp_path):
+    rows = [{"training_step": 0, "deliveries": 1.0}, {"training_step": 10, "deliveries": "1,5x"}]
+    run_dir = write_run(tmp_path / "r", {"algo": "iql", "layout": "small", "seed": 0}, rows)
+    with pytest.raises(AgvmarlError, match=r"metrics.csv: line 3, column deliveries: '1,5x'"):
+        read_run(run_dir)
