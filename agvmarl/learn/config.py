@@ -14,6 +14,7 @@ holds budgets and hyperparameters. The same keys work in ``--set key=value``, in
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import re
 from dataclasses import dataclass, field
@@ -145,6 +146,7 @@ class TrainConfig:
             )
         if self.mixer == "none" and self.w_global > 0:
             raise ConfigError("mixer=none has no Q_tot: set w_global=0 (that is IQL)")
+        self._check_algo_names_the_mixer()
         if not 0.0 <= self.gamma <= 1.0:
             raise ConfigError(f"gamma must be in [0, 1], got {self.gamma}")
         if self.lr <= 0:
@@ -178,6 +180,20 @@ class TrainConfig:
         if not isinstance(self.env, dict):
             raise ConfigError(f"env must be a mapping of warehouse options, got {self.env!r}")
 
+    def _check_algo_names_the_mixer(self) -> None:
+        """``algo`` must be an algorithm preset, and its mixer the one this config trains:
+        runs are labelled by ``algo``, so ``--algo iql --set mixer=qmix`` would plot a QMIX
+        run as IQL. The loss weights may differ from the preset's (ablations)."""
+        preset = algo_preset(self.algo)
+        if self.mixer != preset.get("mixer", self.mixer):
+            algos, _ = preset_names()
+            fits = [a for a in algos if _read_preset(a).get("mixer") == self.mixer]
+            raise ConfigError(
+                f"algo {self.algo} trains mixer={preset['mixer']}; mixer={self.mixer} is "
+                f"another algorithm: use --algo {' or '.join(fits)} (set w_global/w_local "
+                "there)"
+            )
+
     def torch_threads(self) -> int:
         return self.threads or max(1, min(2, os.cpu_count() or 1))
 
@@ -207,6 +223,11 @@ def preset_names() -> tuple[list[str], list[str]]:
 
 
 def _read_preset(name: str) -> dict[str, Any]:
+    return dict(_read_preset_file(name))  # a copy: callers merge into it
+
+
+@functools.cache  # validate() reads presets on every config
+def _read_preset_file(name: str) -> dict[str, Any]:
     path = _presets_dir() / f"{name}.yaml"
     if not path.is_file():
         raise ConfigError(f"no preset named {name!r}")

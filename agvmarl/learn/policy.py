@@ -65,7 +65,7 @@ def load_model(
     except KeyError as exc:
         raise CheckpointError(f"{path}: incomplete model checkpoint (no {exc} entry)") from None
     except (TypeError, ValueError) as exc:  # ConfigError is a ValueError
-        raise CheckpointError(f"{path}: incomplete model checkpoint ({exc})") from None
+        raise CheckpointError(f"{path}: unusable model checkpoint ({exc})") from None
     ckpt.load_into(agent, weights, path, "agent network")
     return cfg, agent.to(device).eval(), d
 

@@ -115,7 +115,28 @@ def test_a_model_without_its_network_is_named(
     model = torch.load(run_dir / "checkpoints" / "model.pt", weights_only=True)
     model["shapes"]["n_agents"] = "eight"
     torch.save(model, broken / "checkpoints" / "model.pt")
-    assert "incomplete model checkpoint" in _error(["eval", str(broken)], capsys)
+    assert "unusable model checkpoint" in _error(["eval", str(broken)], capsys)
+    # An edited algorithm name is not taken as the run's label.
+    model = torch.load(run_dir / "checkpoints" / "model.pt", weights_only=True)
+    model["config"]["algo"] = "sarsa"
+    torch.save(model, broken / "checkpoints" / "model.pt")
+    err = _error(["eval", str(broken), "--episodes", "1"], capsys)
+    assert "unusable model checkpoint (unknown algo 'sarsa'; known algos: iql," in err
+
+
+@pytest.mark.parametrize(
+    ("algo", "mixer", "fits"),
+    [("iql", "qmix", "qmix-local or qmix"), ("qmix", "vdn", "vdn-local or vdn")],
+)
+def test_a_mixer_that_is_not_the_algos_is_refused(
+    algo: str, mixer: str, fits: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "r"
+    err = _error(["train", "--algo", algo, "--set", f"mixer={mixer}", "--out", str(out)], capsys)
+    assert f"algo {algo} trains mixer=" in err and f"use --algo {fits}" in err
+    assert not out.exists()
+    # Loss weights are ablations and stay allowed.
+    assert resolve_config("qmix", overrides={"w_local": 0.5}).w_local == 0.5
 
 
 def test_train_seed_is_checked_by_the_parser(
