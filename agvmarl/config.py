@@ -69,7 +69,7 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
         item_type = args[0] if args else Any
         items = [_coerce(v, item_type, key) for v in value]
         return tuple(items) if (origin is tuple or annotation is tuple) else items
-    if dataclasses.is_dataclass(annotation):
+    if isinstance(annotation, type) and dataclasses.is_dataclass(annotation):
         if isinstance(value, annotation):
             return value
         if not isinstance(value, Mapping):

@@ -9,4 +9,5 @@ if [ -x scripts/install_browser.sh ]; then
   ./scripts/install_browser.sh
 fi
 .venv/bin/ruff check .
+.venv/bin/mypy  # the files pyproject.toml names
 .venv/bin/python -m pytest -p no:cacheprovider

@@ -332,7 +332,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from agvmarl.experiments.report import write_report
     from agvmarl.experiments.sweep import algo_dirname
 
-    algos, layouts, seeds, preset = paper_grid(args.quick, not args.no_planners, args.synthetic)
+    algos, layouts, seeds, grid = paper_grid(args.quick, not args.no_planners, args.synthetic)
+    preset: str | None = grid
     out = Path(args.out or ("results/quick" if args.quick else "results/paper"))
     print(
         f"reproduce: {', '.join(algos)} on {', '.join(layouts)}, seeds "

@@ -45,7 +45,7 @@ def _layout_overlay(ax: Any, layout: Layout) -> None:
     from matplotlib.patches import Rectangle
 
     codes = layout.codes
-    styles = {
+    styles: dict[int, dict[str, Any]] = {
         WALL: {"facecolor": "#6b6b6b", "edgecolor": "none"},
         PICKER: {"facecolor": "#2ca25f", "edgecolor": "none"},
         PSE: {"facecolor": "none", "edgecolor": "#66c2a4", "linewidth": 1.4},
@@ -107,7 +107,7 @@ def draw(
     panel_w = 3.6 * cols / max(rows, cols) + 0.2
     panel_h = 3.6 * rows / max(rows, cols) + 0.6
     style = {**STYLE, "axes.grid": False, "axes.spines.top": True, "axes.spines.right": True}
-    with plt.rc_context(style):
+    with plt.rc_context(style):  # type: ignore[arg-type]  # stubs want literal rc keys
         fig, axes = plt.subplots(
             1,
             len(maps),
@@ -131,6 +131,7 @@ def draw(
                 f"{deliveries:.1f} deliveries/ep.",
                 fontsize=8.5,
             )
+        assert image is not None  # maps is not empty
         cbar = fig.colorbar(image, ax=axes[0].tolist(), shrink=0.85, pad=0.02)
         cbar.set_label(f"cumulative visits ({scale} scale)")
         legend = [

@@ -387,24 +387,15 @@ def colour_map(algos: Iterable[str]) -> dict[str, str]:
 
 
 def _bound_for(run: Run) -> dict[str, float]:
-    """The throughput bound of a run's layout, if the planners package provides one."""
-    try:
-        from agvmarl.planners.bound import throughput_bound
-    except ImportError:
-        return {}
+    """``{"deliveries": bound}``: the throughput bound of a run's layout and settings."""
+    from agvmarl.planners.bound import throughput_bound
+
     try:
         value = throughput_bound(run.config.get("layout", run.layout), warehouse_config(run.config))
     except Exception as exc:  # a bug there must not cost the figures; say so
         warnings.warn(f"throughput bound unavailable for {run.layout}: {exc}", stacklevel=2)
         return {}
-    if isinstance(value, Mapping):
-        return {k: float(v) for k, v in value.items() if k in METRIC_LABELS}
-    if hasattr(value, "deliveries"):
-        return {"deliveries": float(value.deliveries)}
-    try:
-        return {"deliveries": float(value)}
-    except (TypeError, ValueError):
-        return {}
+    return {"deliveries": float(value.deliveries)}
 
 
 def _step_formatter(value: float, _pos: int) -> str:
@@ -415,7 +406,7 @@ def _step_formatter(value: float, _pos: int) -> str:
     return f"{value:.0f}"
 
 
-STYLE = {
+STYLE: dict[str, Any] = {
     "font.size": 9,
     "axes.titlesize": 9.5,
     "axes.labelsize": 9,
@@ -474,7 +465,9 @@ def _draw_panel(
     planners = {a: rs for a, rs in by_algo.items() if rs[0].is_planner}
     xmax = 0.0
     seeds: dict[str, int] = {}
-    limit_vals = []  # what the y-axis must show: means, late bands, reference lines
+    limit_vals: list[
+        np.ndarray
+    ] = []  # what the y-axis must show: means, late bands, reference lines
     for algo, group in learners.items():
         curve = aggregate(group, metric, confidence, smooth)
         if curve.steps.size == 0:
@@ -518,10 +511,10 @@ def _draw_panel(
         )
         limit_vals.append(np.array([bound[metric]]))
     if limit_vals:
-        vals = np.concatenate(limit_vals)
-        vals = vals[np.isfinite(vals)]
-        if vals.size:
-            lo, hi = float(vals.min()), float(vals.max())
+        shown = np.concatenate(limit_vals)
+        shown = shown[np.isfinite(shown)]
+        if shown.size:
+            lo, hi = float(shown.min()), float(shown.max())
             pad = 0.06 * (hi - lo or abs(hi) or 1.0)
             lo_lim, hi_lim = METRIC_RANGE.get(metric, (None, None))
             lo, hi = lo - pad, hi + pad
@@ -547,7 +540,7 @@ def _seeds_text(seeds: Mapping[str, int]) -> str:
     return "seeds: " + ", ".join(f"{a} {n}" for a, n in seeds.items())
 
 
-def _legend(fig: Any, axes: Sequence[Any]) -> None:
+def _legend(fig: Any, axes: Iterable[Any]) -> None:
     handles, labels = [], []
     for ax in axes:
         for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
@@ -612,7 +605,7 @@ def plot_results(
             written.append(path)
         plt.close(fig)
 
-    with plt.rc_context(STYLE):
+    with plt.rc_context(STYLE):  # type: ignore[arg-type]  # stubs want literal rc keys
         for layout, by_algo in grouped.items():
             fig, axes = plt.subplots(
                 1,

@@ -224,10 +224,10 @@ def write_report(
         h.append("<h2>Replays</h2><ul>")
         md += ["## Replays", ""]
         for p in replays:
-            rel = p.relative_to(root).as_posix()
+            name = p.relative_to(root).as_posix()
             href = html.escape(_link(p, out_html))
-            h.append(f"<li><a href='{href}'>{html.escape(rel)}</a></li>")
-            md.append(f"- [{rel}]({_link(p, out_md)})")
+            h.append(f"<li><a href='{href}'>{html.escape(name)}</a></li>")
+            md.append(f"- [{name}]({_link(p, out_md)})")
         h.append("</ul>")
         md.append("")
 

@@ -267,7 +267,7 @@ class EpisodeBuffer:
                 term = np.packbits(episodes.terminated[b, lo:hi].astype(bool))
                 blk["terminated"] = (0, self._pack(term.tobytes()))
                 blocks.append(blk)
-            record = {
+            record: dict[str, Any] = {
                 "length": T,
                 "blocks": blocks,
                 "nbytes": sum(len(p) for blk in blocks for _, p in blk.values()),
@@ -333,7 +333,7 @@ class EpisodeBuffer:
         for name in _FIELDS:
             out[name] = np.empty(self._shape(name, T1), dtype=dtypes.get(name, np.float32))
             self._read(record, name, 0, T1, out[name], cache)
-        out["length"] = np.int64(record["length"])
+        out["length"] = np.asarray(record["length"], dtype=np.int64)
         return out
 
     def sample(

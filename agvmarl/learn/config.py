@@ -214,7 +214,8 @@ def _presets_dir() -> Any:
 
 def preset_names() -> tuple[list[str], list[str]]:
     """``(algorithm presets, run presets)`` shipped in ``agvmarl/presets``."""
-    algos, runs = [], []
+    algos: list[str] = []
+    runs: list[str] = []
     for entry in sorted(_presets_dir().iterdir(), key=lambda p: p.name):
         if entry.name.endswith(".yaml"):
             name = entry.name[: -len(".yaml")]

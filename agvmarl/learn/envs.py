@@ -26,11 +26,16 @@ from agvmarl.errors import ConfigError
 class BatchedEnv(Protocol):
     """What the learners need of an environment batch (see ``docs/ARCHITECTURE.md``)."""
 
-    num_envs: int
-    n_agents: int
-    n_actions: int
-    obs_shape: tuple[int, ...]
-    state_shape: tuple[int, ...]
+    @property
+    def num_envs(self) -> int: ...
+    @property
+    def n_agents(self) -> int: ...
+    @property
+    def n_actions(self) -> int: ...
+    @property
+    def obs_shape(self) -> tuple[int, ...]: ...
+    @property
+    def state_shape(self) -> tuple[int, ...]: ...
 
     def reset(self, seed: int | Sequence[int] | None = None) -> None: ...
     def observations(self) -> np.ndarray: ...
@@ -41,7 +46,7 @@ class BatchedEnv(Protocol):
         scores: np.ndarray,
         epsilon: float | np.ndarray = 0.0,
         rng: np.random.Generator | None = None,
-    ) -> tuple[np.ndarray, np.ndarray]: ...
+    ) -> tuple[np.ndarray, np.ndarray | None]: ...
     def step(self, actions: np.ndarray) -> Any: ...
     def episode_metrics(self) -> dict[str, np.ndarray]: ...
 
@@ -191,7 +196,7 @@ class ParallelEnvBatch:
                         self._extra[b] = {
                             k: float(v)
                             for k, v in episode.items()
-                            if np.isscalar(v) and not isinstance(v, str)
+                            if isinstance(v, int | float | np.integer | np.floating | np.bool_)
                         }
                         break
         self._return += rewards.sum(axis=1)

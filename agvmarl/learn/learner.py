@@ -181,7 +181,8 @@ class Learner:
         if self.cfg.grad_clip > 0:
             norm = torch.nn.utils.clip_grad_norm_(self.params, self.cfg.grad_clip)
         else:
-            norm = torch.sqrt(sum((p.grad**2).sum() for p in self.params if p.grad is not None))
+            grads = [p.grad for p in self.params if p.grad is not None]
+            norm = torch.sqrt(sum(((g**2).sum() for g in grads), torch.zeros(())))
         self.optimizer.step()
         self.updates += 1
         if self.updates % self.cfg.target_update_interval == 0:
@@ -194,8 +195,8 @@ class Learner:
     def update_targets(self) -> None:
         """Copy (``target_tau = 1``) or move the targets toward the online networks."""
         tau = self.cfg.target_tau
-        pairs = [(self.target_agent, self.agent)]
-        if self.mixer is not None:
+        pairs: list[tuple[torch.nn.Module, torch.nn.Module]] = [(self.target_agent, self.agent)]
+        if self.mixer is not None and self.target_mixer is not None:
             pairs.append((self.target_mixer, self.mixer))
         for target, online in pairs:
             for tp, p in zip(target.parameters(), online.parameters(), strict=True):
@@ -217,7 +218,7 @@ class Learner:
     def load_state_dict(self, d: dict[str, Any]) -> None:
         self.agent.load_state_dict(d["agent"])
         self.target_agent.load_state_dict(d["target_agent"])
-        if self.mixer is not None:
+        if self.mixer is not None and self.target_mixer is not None:
             self.mixer.load_state_dict(d["mixer"])
             self.target_mixer.load_state_dict(d["target_mixer"])
         self.optimizer.load_state_dict(d["optimizer"])

@@ -38,6 +38,7 @@ class Encoder(nn.Module):
         super().__init__()
         self.shape = tuple(int(s) for s in shape)
         img = image_shape(self.shape)
+        self.image: tuple[int, int, int] | None
         layers: list[nn.Module] = []
         if img is not None:
             c, h, w = img

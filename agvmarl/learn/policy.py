@@ -38,6 +38,7 @@ class LearnedPolicy:
         """``(B, N, A)`` Q-values for the current observations (advances the GRU state)."""
         if self.hidden is None or tuple(self.hidden.shape[:2]) != (env.num_envs, env.n_agents):
             self.reset(env)
+        assert self.hidden is not None  # reset() sets it
         q, self.hidden = greedy_q(self.agent, env.observations(), self.hidden, self.device)
         return q
 

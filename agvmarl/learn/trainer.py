@@ -194,6 +194,7 @@ class Trainer:
         self.wall_offset = 0.0
         self.cpu_offset = 0.0
         self.timers = Timers()
+        self._main_cpu_start = time.thread_time()  # reset when training starts (run())
         self.last_eval: dict[str, float] = {}
         self.last_stats: dict[str, float] = {}
         self.exact_resume = True

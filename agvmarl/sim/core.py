@@ -599,7 +599,9 @@ class WarehouseBatch:
 
         everyone = np.arange(self.num_envs)
         start = self.pos.copy()
-        return self._fixed_point(moves, pick, acts, start, everyone, need_masks=True)[1]
+        masks = self._fixed_point(moves, pick, acts, start, everyone, need_masks=True)[1]
+        assert masks is not None  # need_masks=True
+        return masks
 
     # ------------------------------------------------------------------ choosing
     def choose(
@@ -641,7 +643,7 @@ class WarehouseBatch:
         # Start from everyone's favourite under the state mask: usually already the answer.
         actions, final = pick(moves.state_mask, slice(None))
         best = np.take_along_axis(scores, actions[..., None], axis=2)
-        prefers_blocked = (moves.blocked & (scores >= best)).any(axis=2)
+        prefers_blocked = np.asarray((moves.blocked & (scores >= best)).any(axis=2))
         active = self._unsettled(moves, final, prefers_blocked)
         actions, masks, final = self._fixed_point(
             moves, pick, actions, final, active, need_masks=return_masks

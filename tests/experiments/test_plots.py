@@ -84,7 +84,8 @@ def test_reference_lines_for_planners_and_the_bound(results_dir, monkeypatch):
     import matplotlib.pyplot as plt
 
     fake = types.ModuleType("agvmarl.planners.bound")
-    fake.throughput_bound = lambda layout, config: 77.0  # deliveries per episode
+    # A BoundResult's one field the figures use: deliveries per episode.
+    fake.throughput_bound = lambda layout, config: types.SimpleNamespace(deliveries=77.0)
     monkeypatch.setitem(sys.modules, "agvmarl.planners", types.ModuleType("agvmarl.planners"))
     monkeypatch.setitem(sys.modules, "agvmarl.planners.bound", fake)
     by_algo = group_runs(find_runs(results_dir))["small"]
