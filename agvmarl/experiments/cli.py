@@ -12,9 +12,15 @@ from pathlib import Path
 from typing import Any
 
 from agvmarl.cli import add_overrides_argument, seed_type
+from agvmarl.config import HELD_OUT_SEED
 from agvmarl.errors import AgvmarlError, ConfigError
 
 DEFAULT_ALGOS = "qmix-local,qmix,vdn,iql"
+
+
+HELD_OUT_HELP = (
+    f"episodes use seeds SEED, SEED+1, … (default {HELD_OUT_SEED}: no run trained on them)"
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -78,7 +84,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _source_args(p, multiple=True)
     p.add_argument("--out", default="heatmap.png", help="figure file (.png, .svg, .pdf)")
     p.add_argument("--episodes", type=int, default=5)
-    p.add_argument("--seed", type=seed_type, default=0, help="episodes use seeds SEED, SEED+1, …")
+    p.add_argument("--seed", type=seed_type, default=HELD_OUT_SEED, help=HELD_OUT_HELP)
     p.add_argument("--steps", type=int, default=500, help="steps per episode (default 500)")
     p.add_argument("--scale", choices=("linear", "sqrt", "log"), default="sqrt")
     p.set_defaults(func=cmd_heatmap)
@@ -103,7 +109,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--seed",
         type=seed_type,
         default=None,
-        help="episodes use seeds SEED, SEED+1, … (default 999000000: no run trained on them)",
+        help=HELD_OUT_HELP,
     )
     p.add_argument("--steps", type=int, default=None, help="episode length (default: the run's)")
     p.add_argument("--device", default="cpu", help="torch device for learned policies")
@@ -115,7 +121,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _source_args(p, multiple=False)
     p.add_argument("--gif", default=None, help="write an animated GIF here")
     p.add_argument("--html", default=None, help="write a self-contained HTML player here")
-    p.add_argument("--seed", type=seed_type, default=0)
+    p.add_argument("--seed", type=seed_type, default=HELD_OUT_SEED, help=HELD_OUT_HELP)
     p.add_argument("--steps", type=int, default=500, help="episode length (default 500)")
     p.add_argument("--fps", type=float, default=10.0, help="GIF frames per second")
     p.add_argument("--every", type=int, default=1, help="GIF: keep every N-th step")
@@ -360,7 +366,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         if chosen:
             fig, _ = heatmap.heatmaps(chosen, out / "figures" / f"heatmap_{layout}.png")
             print(f"wrote {fig}")
-            rec = replay.record(chosen[0], seed=0)
+            rec = replay.record(chosen[0], seed=HELD_OUT_SEED)
             first = chosen[0].run_dir
             assert first is not None
             stem = out / "replays" / f"{layout}_{first.parent.name}_{first.name}"
@@ -478,7 +484,6 @@ def _write_transfer(
 ) -> None:
     """Play every finished learner run under ``sources`` on ``layouts``; write the table."""
     from agvmarl.experiments.transfer import (
-        TRANSFER_SEED,
         evaluate_transfer,
         learner_runs,
         transfer_markdown,
@@ -495,7 +500,7 @@ def _write_transfer(
             f"{cell.metrics.get('deliveries', float('nan')):.1f} deliveries  [{cell.source}]"
         )
 
-    first = TRANSFER_SEED if seed is None else seed
+    first = HELD_OUT_SEED if seed is None else seed
     cells = evaluate_transfer(runs, layouts, planners, episodes, first, steps, device, show)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(transfer_markdown(cells))

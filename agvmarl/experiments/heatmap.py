@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from agvmarl.config import HELD_OUT_SEED
 from agvmarl.experiments.sources import Source
 from agvmarl.policy import run_episodes
 from agvmarl.sim.layout import CHARGER, EMPTY_STORAGE, PICKER, PSE, SHELF, WALL, Layout
@@ -31,7 +32,9 @@ class VisitMap:
     metrics: dict[str, float]
 
 
-def collect(source: Source, episodes: int = 5, seed: int = 0, steps: int | None = 500) -> VisitMap:
+def collect(
+    source: Source, episodes: int = 5, seed: int = HELD_OUT_SEED, steps: int | None = 500
+) -> VisitMap:
     """Run ``episodes`` greedy episodes (seeds ``seed…``) of ``source`` and sum the visits."""
     config = source.with_steps(steps)
     results = run_episodes(source.policy, source.layout, episodes, seed, config)
@@ -162,7 +165,7 @@ def heatmaps(
     sources: Sequence[Source],
     out: str | Path,
     episodes: int = 5,
-    seed: int = 0,
+    seed: int = HELD_OUT_SEED,
     steps: int | None = 500,
     scale: str = "sqrt",
 ) -> tuple[Path, list[VisitMap]]:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from agvmarl.config import HELD_OUT_SEED
 from agvmarl.experiments.sources import Source
 from agvmarl.policy import METRIC_COLUMNS, run_episodes
 from agvmarl.sim.core import STATUS_NAMES
@@ -50,7 +51,7 @@ class Replay:
     max_steps: int
 
 
-def record(source: Source, seed: int = 0, steps: int | None = 500) -> Replay:
+def record(source: Source, seed: int = HELD_OUT_SEED, steps: int | None = 500) -> Replay:
     """Play one greedy episode of ``source`` with ``seed`` and keep every step's snapshot."""
     config = source.with_steps(steps)
     results = run_episodes(source.policy, source.layout, 1, seed, config, record=True)

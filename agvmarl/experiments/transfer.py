@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from agvmarl.config import HELD_OUT_SEED
 from agvmarl.experiments.runs import (
     METRIC_LABELS,
     Run,
@@ -33,9 +34,6 @@ from agvmarl.policy import run_episodes
 from agvmarl.sim.layout import load_layout
 
 TRANSFER_METRICS = ("deliveries", "avg_path_length")
-# First episode seed: far above the learners' training seeds (run seed K trains on seeds
-# K·10⁷ + 0, 1, …; docs/learners.md), so no run has seen these episodes, on any layout.
-TRANSFER_SEED = 999_000_000
 
 
 @dataclass
@@ -72,7 +70,7 @@ def evaluate_transfer(
     layouts: Sequence[str],
     planners: Sequence[str] = (),
     episodes: int = 10,
-    seed: int = TRANSFER_SEED,
+    seed: int = HELD_OUT_SEED,
     steps: int | None = None,
     device: str = "cpu",
     progress: Callable[[Cell], None] | None = None,

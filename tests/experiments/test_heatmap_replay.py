@@ -109,3 +109,19 @@ def test_cli_watch_and_heatmap(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert np.asarray(Image.open(tmp_path / "h.png")).size > 0
+
+
+def test_heat_maps_replays_and_transfer_default_to_episodes_no_run_trained_on():
+    from agvmarl.cli import build_parser
+    from agvmarl.config import HELD_OUT_SEED
+    from agvmarl.learn.rollout import eval_seeds, train_seeds
+
+    parser = build_parser()
+    assert parser.parse_args(["heatmap", "r"]).seed == HELD_OUT_SEED
+    assert parser.parse_args(["watch", "r", "--gif", "g.gif"]).seed == HELD_OUT_SEED
+    assert parser.parse_args(["transfer", "r", "--layouts", "small"]).seed is None  # the same
+    # A run of seed 0 … 98 that trains on a million episodes and evaluates a million more
+    # still never reaches the held-out ones.
+    for run_seed in (0, 4, 98):
+        last = max(train_seeds(run_seed, 10**6 - 1, 1) + eval_seeds(run_seed, 10**6 - 1, 1))
+        assert last < HELD_OUT_SEED

@@ -6,6 +6,7 @@ import pytest
 from tiny import TINY as LEARNER_TINY
 
 from agvmarl.cli import main
+from agvmarl.config import HELD_OUT_SEED
 from agvmarl.experiments import transfer
 from agvmarl.experiments.sources import from_run
 from agvmarl.learn.api import train
@@ -47,7 +48,7 @@ def test_every_run_plays_every_layout_the_same_episodes(results):
     assert [c.in_domain for c in cells[:2]] == [True, False]
     # The transfer cell is exactly the run's policy in the other warehouse, same seeds.
     source = from_run(runs[0].path)
-    first = transfer.TRANSFER_SEED  # no run trained on these episodes
+    first = HELD_OUT_SEED  # no run trained on these episodes
     direct = run_episodes(source.policy, str(other), 2, first, WarehouseConfig(max_steps=80))
     assert cells[1].metrics == pytest.approx(direct.mean(), nan_ok=True)
     assert cells[-1].metrics["deliveries"] > 0  # long enough for the planner to deliver
