@@ -230,6 +230,48 @@ def table_markdown(
     return "\n".join(lines) + "\n"
 
 
+SUMMARY_METRICS = ("deliveries", "avg_path_length")
+
+
+def summary_markdown(
+    rows: Sequence[FinalRow],
+    bounds: Mapping[str, float] | None = None,
+    metrics: Sequence[str] = SUMMARY_METRICS,
+) -> str:
+    """The final table at a glance: one line per algorithm, the layouts side by side, mean ±
+    95 % CI of ``metrics`` (and the throughput bound of each layout in ``bounds``, if any)."""
+    layouts = list(dict.fromkeys(r.layout for r in rows))
+    algos = list(dict.fromkeys(r.algo for r in rows))
+    by_key = {(r.layout, r.algo): r for r in rows}
+    head = ["final (mean ± 95 % CI over runs)"]
+    for layout in layouts:
+        head += [f"{layout}: runs"] + [METRIC_LABELS.get(m, m) for m in metrics]
+    lines = ["| " + " | ".join(head) + " |", "|---|" + "--:|" * (len(head) - 1)]
+    for algo in algos:
+        cells = [algo]
+        for layout in layouts:
+            r = by_key.get((layout, algo))
+            cells.append(str(r.n_runs) if r else "–")
+            for m in metrics:
+                s = r.stats.get(m) if r else None
+                if s is None or not math.isfinite(s.mean):
+                    cells.append("–")
+                    continue
+                digits = 1 if m == "deliveries" else 2  # shelves: tenths are plenty
+                ci = f" ± {_fmt(s.half_width, digits)}" if math.isfinite(s.half_width) else ""
+                cells.append(_fmt(s.mean, digits) + ci)
+        lines.append("| " + " | ".join(cells) + " |")
+    if bounds and "deliveries" in metrics:
+        cells = ["throughput bound"]
+        for layout in layouts:
+            cells.append("")
+            for m in metrics:
+                value = bounds.get(layout) if m == "deliveries" else None
+                cells.append("" if value is None else _fmt(value, 1))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _csv_cells(line: Sequence[Any]) -> list[Any]:
     """A CSV row with NaN and inf written as empty cells."""
     return ["" if isinstance(v, float) and not math.isfinite(v) else v for v in line]
@@ -650,6 +692,10 @@ def plot_results(
     md.write_text(table_markdown(rows, metrics, final_window, note))
     written.append(md)
     written.append(write_table_csv(rows, tables_dir / "final.csv"))
+    md = tables_dir / "summary.md"
+    shelves = {k: b["deliveries"] for k, b in bounds.items() if "deliveries" in b}
+    md.write_text(summary_markdown(rows, shelves) + (f"\n{note}\n" if note else ""))
+    written.append(md)
     comparisons = comparison_table(complete, reference, metrics, final_window, confidence)
     if comparisons:
         md = tables_dir / "compare.md"

@@ -179,6 +179,11 @@ def write_report(
                 "",
             ]
 
+    glance = tables / "summary.md"
+    if glance.is_file():  # written by plot_results beside final.md
+        summary_md = glance.read_text()
+        h.append("<h2>At a glance</h2>" + _md_table_to_html(summary_md))
+        md += ["## At a glance", "", summary_md]
     table_md = (tables / "final.md").read_text()
     h.append(
         "<h2>Final performance</h2>"

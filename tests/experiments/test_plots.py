@@ -29,6 +29,7 @@ def test_curves_and_tables_from_run_dirs(results_dir, tmp_path):
             "compare.csv",
             "learning.md",
             "learning.csv",
+            "summary.md",
         ]
     )
     with Image.open(tmp_path / "fig" / "curves.png") as im:
@@ -217,3 +218,25 @@ def test_y_axis_follows_the_means_not_the_early_bands(tmp_path):
     plt.close(fig)
     assert plots._seeds_text({"a": 2, "b": 2}) == "2 seeds each"
     assert plots._seeds_text({"a": 2, "b": 1}) == "seeds: a 2, b 1"
+
+
+def test_summary_puts_the_layouts_side_by_side(tmp_path):
+    # Hand-computed: deliveries 10, 12, 14 (mean 12, sd 2, t_{0.975,2} 4.302653: ± 4.97).
+    for seed, value in enumerate([10.0, 12.0, 14.0]):
+        rows = [{"training_step": 0, "deliveries": 0.0, "avg_path_length": 20.0}] + [
+            {"training_step": s, "deliveries": value, "avg_path_length": 9.0} for s in range(1, 6)
+        ]
+        write_run(tmp_path / f"s{seed}", {"algo": "iql", "layout": "small", "seed": seed}, rows)
+    write_run(
+        tmp_path / "p",
+        {"planner": "whca", "layout": "large", "seed": 0},
+        [{"training_step": 0, "deliveries": 30.0, "avg_path_length": 7.5}],
+    )
+    rows = plots.final_table(find_runs(tmp_path))
+    md = plots.summary_markdown(rows, {"small": 99.25})
+    lines = md.strip().splitlines()
+    assert lines[0].startswith("| final (mean ± 95 % CI over runs) | small: runs |")
+    assert "| large: runs |" in lines[0]
+    assert lines[2] == "| iql | 3 | 12.0 ± 5.0 | 9.00 ± 0.00 | – | – | – |"
+    assert lines[3] == "| planner:whca | – | – | – | 1 | 30.0 | 7.50 |"  # n = 1: no interval
+    assert lines[4] == "| throughput bound |  | 99.2 |  |  |  |  |"

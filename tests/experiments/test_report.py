@@ -21,6 +21,8 @@ def test_report_has_figures_tables_configs_and_versions(results_dir, tmp_path):
     assert "<h2>Against qmix-local</h2>" in page and "iql − qmix-local" in page
     assert "## Against qmix-local" in md
     assert "<h2>Learning speed and steadiness</h2>" in page and "## Learning speed" in md
+    assert "<h2>At a glance</h2>" in page and "## At a glance" in md
+    assert "| planner:pibt | 3 |" in md  # one line per algorithm, the layouts side by side
     versions = software_versions()
     assert versions["python"].count(".") == 2 and "agvmarl" in versions
 
