@@ -18,7 +18,9 @@ Storage, per field and per block of ``block`` steps:
 
 Sampling returns aligned chunks: chunk k of an episode covers transitions
 ``[k*L, (k+1)*L)`` with ``burn_in`` earlier steps in front (to rebuild the GRU state) and
-every (episode, chunk) pair equally likely, so every transition is equally likely.
+every (episode, chunk) pair equally likely: every transition is equally likely when episode
+lengths are multiples of ``L`` (the warehouse's 500 steps and ``L`` = 50), and those of a
+short last chunk a little more likely otherwise.
 """
 
 from __future__ import annotations

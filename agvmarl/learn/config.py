@@ -75,8 +75,8 @@ class TrainConfig:
     batch_size: int = 32  # sequences per training step
     chunk_len: int = 50  # trained transitions per sequence; 0: whole episodes
     burn_in: int = 20  # steps run before each chunk to rebuild the GRU state (no gradient)
-    target_update_interval: int = 200  # training steps between target-network updates
-    target_tau: float = 1.0  # 1: copy; < 1: Polyak step at each update
+    target_update_interval: int = 200  # training steps between target copies (target_tau 1)
+    target_tau: float = 1.0  # 1: copy; < 1: Polyak step of this size at every training step
 
     # --- acting and replay
     num_envs: int = 16  # environments collected in one batch

@@ -185,7 +185,8 @@ class Learner:
             norm = torch.sqrt(sum(((g**2).sum() for g in grads), torch.zeros(())))
         self.optimizer.step()
         self.updates += 1
-        if self.updates % self.cfg.target_update_interval == 0:
+        # Hard copies every interval; a soft (Polyak) target moves a little at every update.
+        if self.cfg.target_tau < 1.0 or self.updates % self.cfg.target_update_interval == 0:
             self.update_targets()
         stats = {k: float(v.detach()) for k, v in out.items() if v.dim() == 0}
         stats["grad_norm"] = float(norm)

@@ -151,3 +151,25 @@ def test_gradient_clipping_bounds_the_update() -> None:
     learner = make("qmix-local", grad_clip=1e-3, lr=1.0)
     stats = learner.update(random_chunks(N=N))
     assert stats["grad_norm"] > 0 and np.isfinite(stats["loss"])
+
+
+def test_hard_targets_wait_for_the_interval_soft_ones_move_every_update() -> None:
+    batch = random_chunks(N=N)
+
+    def target_gap(learner: Learner) -> float:
+        pairs = zip(learner.target_agent.parameters(), learner.agent.parameters(), strict=True)
+        return max(float((t - p).detach().abs().max()) for t, p in pairs)
+
+    hard = make("iql", target_update_interval=3)
+    gaps = []
+    for _ in range(3):
+        hard.update(batch)
+        gaps.append(target_gap(hard))
+    assert gaps[0] > 0 and gaps[1] > 0 and gaps[2] == 0.0  # copied at the 3rd update only
+
+    soft = make("iql", target_update_interval=1000, target_tau=0.5)
+    before = [t.detach().clone() for t in soft.target_agent.parameters()]
+    soft.update(batch)  # one update: the target moves halfway to the new online weights
+    online = list(soft.agent.parameters())
+    for t0, t, p in zip(before, soft.target_agent.parameters(), online, strict=True):
+        torch.testing.assert_close(t.detach(), t0 + 0.5 * (p.detach() - t0))
