@@ -1,4 +1,4 @@
-# A few minutes on a laptop CPU: enough to see deliveries rise on `small`.
+# About a minute on one CPU core (`small`): enough to see deliveries rise.
 total_steps: 300
 epsilon_anneal_steps: 20000
 learning_starts: 16
