@@ -8,6 +8,7 @@ unknown keys and values of the wrong type with a :class:`ConfigError` naming the
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import types
 import typing
@@ -39,6 +40,13 @@ def check_seed(value: int, what: str = "seed") -> int:
         raise ConfigError(f"{what} must be an integer, got {value!r}")
     if not 0 <= int(value) <= MAX_SEED:
         raise ConfigError(f"{what} must be in 0 … 2**63-1, got {int(value)}")
+    return int(value)
+
+
+def check_count(value: Any, what: str) -> int:
+    """``value`` as an int if it is a whole number >= 1 (not a bool), else a ConfigError."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ConfigError(f"{what} must be a positive integer, got {value!r}")
     return int(value)
 
 
@@ -84,13 +92,17 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
             return value
         raise ConfigError(f"{key}: expected true or false, got {value!r}")
     if annotation is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        if isinstance(value, float) and value.is_integer():
+        if isinstance(value, int | np.integer) and not isinstance(value, bool):
+            return int(value)
+        if isinstance(value, float | np.floating) and float(value).is_integer():
             return int(value)
         raise ConfigError(f"{key}: expected an integer, got {value!r}")
     if annotation is float:
-        if isinstance(value, int | float) and not isinstance(value, bool):
+        if isinstance(value, int | float | np.integer | np.floating) and not isinstance(
+            value, bool
+        ):
+            if not math.isfinite(float(value)):  # inf and nan poison a run without an error
+                raise ConfigError(f"{key}: expected a finite number, got {value!r}")
             return float(value)
         raise ConfigError(f"{key}: expected a number, got {value!r}")
     if annotation is str:

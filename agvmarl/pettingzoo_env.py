@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium
@@ -155,6 +156,17 @@ class _WarehouseMixin:
         return None
 
 
+def action_index(agent: str, action: Any) -> int:
+    """An agent's action as an int in 0..4: a Python or NumPy integer (also 0-d); anything
+    else (a float such as 1.7, a bool, a string) is a ValueError naming the agent."""
+    value = action.item() if isinstance(action, np.ndarray) and action.ndim == 0 else action
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise ValueError(f"{agent}: an action is an integer in 0..{N_ACTIONS - 1}, got {action!r}")
+    if not 0 <= value < N_ACTIONS:
+        raise ValueError(f"{agent}: action must be in 0..{N_ACTIONS - 1}, got {value}")
+    return int(value)
+
+
 def _episode_info(core: WarehouseBatch) -> dict[str, Any]:
     metrics = core.episode_metrics()
     out: dict[str, Any] = {}
@@ -198,13 +210,15 @@ class WarehouseParallelEnv(_WarehouseMixin, ParallelEnv):
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         """Execute one joint action; agents missing from ``actions`` STOP."""
         if not self.agents:
-            raise RuntimeError("step() on a finished episode; call reset() first")
+            raise RuntimeError("step() before reset() or after the episode ended; call reset()")
+        if not isinstance(actions, Mapping):
+            raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
         unknown = set(actions) - set(self.possible_agents)
         if unknown:
             raise ValueError(f"actions for unknown agents: {', '.join(sorted(map(str, unknown)))}")
         joint = np.full((1, self.core.n_agents), STOP, dtype=np.int64)
         for agent, action in actions.items():
-            joint[0, self.agent_name_mapping[agent]] = int(action)
+            joint[0, self.agent_name_mapping[agent]] = action_index(agent, action)
         result = self.core.step(joint)
         truncated = bool(result.truncated[0])
         obs = self._observations()
@@ -266,9 +280,7 @@ class WarehouseAECEnv(_WarehouseMixin, AECEnv):
             return
         if action is None:
             raise ValueError(f"{agent} is alive: its action must be an integer in 0..4, not None")
-        action = int(action)
-        if not 0 <= action < N_ACTIONS:
-            raise ValueError(f"action must be in 0..{N_ACTIONS - 1}, got {action}")
+        action = action_index(agent, action)
         i = self.agent_name_mapping[agent]
         self._cumulative_rewards[agent] = 0.0  # it has seen them through last()
         self._committed[0, i] = action

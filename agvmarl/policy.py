@@ -7,13 +7,15 @@ the sequential mask; planners read the ground truth and may also fix the commit 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from agvmarl.errors import AgvmarlError
+from agvmarl.config import check_count
+from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.core import N_ACTIONS, SCALAR_METRICS, WarehouseBatch
 from agvmarl.sim.layout import Layout
@@ -79,10 +81,16 @@ def run_episodes(
     layout: str | Layout,
     episodes: int = 5,
     seed: int = 0,
-    config: WarehouseConfig | None = None,
+    config: WarehouseConfig | Mapping[str, Any] | None = None,
     record: bool = False,
 ) -> EpisodeResults:
     """Run ``episodes`` full episodes (seeds ``seed … seed+episodes-1``) as one batch."""
+    if not (callable(getattr(policy, "reset", None)) and callable(getattr(policy, "act", None))):
+        raise ConfigError(
+            f"policy must have reset(env) and act(env) (a Policy: make_planner(name), "
+            f"load_policy(run), RandomPolicy()), got {type(policy).__name__}"
+        )
+    episodes = check_count(episodes, "episodes")
     env = WarehouseBatch(layout, num_envs=episodes, config=config)
     env.reset(seed=seed)
     policy.reset(env)

@@ -23,7 +23,7 @@ from typing import Any
 
 import torch
 
-from agvmarl.config import to_mapping
+from agvmarl.config import check_count, check_seed, from_mapping, to_mapping
 from agvmarl.errors import ConfigError
 from agvmarl.learn.checkpoint import resolve_device
 from agvmarl.learn.config import TrainConfig, resolve_config
@@ -92,8 +92,9 @@ class Run:
     def evaluate(self, episodes: int = 5, seed: int | None = None) -> Evaluation:
         """``episodes`` greedy episodes in one batch (seeds disjoint from training ones
         unless ``seed`` is given: then ``seed .. seed+episodes-1``)."""
-        if episodes < 1:
-            raise ConfigError(f"episodes must be >= 1, got {episodes}")
+        episodes = check_count(episodes, "episodes")
+        if seed is not None:
+            seed = check_seed(seed)
         seeds = (
             list(range(seed, seed + episodes))
             if seed is not None
@@ -115,8 +116,8 @@ def _default_out(cfg: TrainConfig, env_name: str) -> Path:
 
 
 def train(
-    env_fn: str | Callable[[], Any] = "small",
-    algo: str = "qmix-local",
+    env_fn: str | Callable[[], Any] | None = None,
+    algo: str | None = None,
     config: Mapping[str, Any] | TrainConfig | None = None,
     out: str | Path | None = None,
     preset: str | None = None,
@@ -126,32 +127,46 @@ def train(
     """Train a learner and return its :class:`Run`.
 
     Args:
-        env_fn: a layout name or file (our warehouse) or a PettingZoo ParallelEnv factory.
+        env_fn: a layout name or file (our warehouse) or a PettingZoo ParallelEnv factory
+            (default: the config's ``layout``, else ``small``).
         algo: an algorithm preset (``iql``, ``vdn``, ``vdn-local``, ``qmix``,
-            ``qmix-local``).
+            ``qmix-local``; default: the config's ``algo``, else ``qmix-local``).
         config: the keys of ``--set`` (nested or dotted), optionally ``preset``; or a
-            resolved :class:`TrainConfig`.
+            :class:`TrainConfig` (checked like any other). A key ``algo`` or ``layout`` that
+            disagrees with the argument of that name is refused.
         out: the run directory (default ``runs/<algo>-<env>-s<seed>-<time>``).
         preset: a run preset (``quick``, ``paper``) applied before ``config``.
         resume: continue the run in ``out`` from its last checkpoint.
         progress: show a progress bar.
     """
+    layout = env_fn if isinstance(env_fn, str) or env_fn is None else None
     if isinstance(config, TrainConfig):
-        cfg = config
-    else:
+        given = {"algo": config.algo}  # its layout is always set: env_fn (if a name) wins
+        cfg = from_mapping(TrainConfig, to_mapping(config))  # built by hand: check it too
+    elif isinstance(config, Mapping) or config is None:
         overrides = dict(config or {})
-        if isinstance(env_fn, str):
-            overrides.setdefault("layout", env_fn)
+        given = {k: overrides[k] for k in ("algo", "layout") if k in overrides}
+        overrides.setdefault("layout", layout or "small")
         cfg = resolve_config(algo=overrides.pop("algo", algo), preset=preset, overrides=overrides)
-    if isinstance(env_fn, str) and env_fn != cfg.layout:
-        cfg = resolve_config(overrides={**to_mapping(cfg), "layout": env_fn})
+    else:
+        raise ConfigError(
+            f"config must be a mapping of config keys or a TrainConfig, got "
+            f"{type(config).__name__} (a run preset goes in preset=...)"
+        )
+    for key, argument in (("algo", algo), ("layout", layout)):
+        if argument is not None and key in given and argument != given[key]:
+            raise ConfigError(f"{key} {argument!r} as an argument but {given[key]!r} in config")
+    if layout is not None and layout != cfg.layout:
+        cfg = resolve_config(overrides={**to_mapping(cfg), "layout": layout})
     resolve_device(cfg.device)
-    if isinstance(env_fn, str):
+    if env_fn is None or isinstance(env_fn, str):
         spec = env_factory(cfg.layout, cfg.env)
     else:
         spec = env_factory(env_fn, cfg.env)
         cfg = resolve_config(overrides={**to_mapping(cfg), "layout": spec.name})
     out_path = Path(out) if out is not None else _default_out(cfg, spec.name)
+    if out_path.exists() and not out_path.is_dir():
+        raise ConfigError(f"out: {out_path} is a file, not a run directory")
     trainer = Trainer(cfg, spec, out_path, resume=resume, progress=progress)
     trainer.run()
     return Run(out_path, env=spec, device=cfg.device)

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from agvmarl.config import from_mapping, load_yaml_mapping
-from agvmarl.errors import CheckpointError
+from agvmarl.errors import CheckpointError, ConfigError
 from agvmarl.learn import checkpoint as ckpt
 from agvmarl.learn.config import TrainConfig
 from agvmarl.learn.learner import build_agent
@@ -31,6 +31,11 @@ class LearnedPolicy:
         self.hidden: torch.Tensor | None = None
 
     def reset(self, env: Any) -> None:
+        if tuple(env.obs_shape) != self.agent.obs_shape:  # e.g. another env.view_size
+            raise ConfigError(
+                f"{self.name} was trained on observations of shape {self.agent.obs_shape}; "
+                f"this environment gives {tuple(env.obs_shape)} (keep its view_size)"
+            )
         # The env's own agent count: a network trained on one layout may drive another.
         self.hidden = self.agent.init_hidden(env.num_envs, self.device, env.n_agents)
 

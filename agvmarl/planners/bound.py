@@ -15,13 +15,14 @@ NumPy only; nothing here needs a simulator instance.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from agvmarl.errors import ConfigError, LayoutError
-from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.config import WarehouseConfig, as_warehouse_config
 from agvmarl.sim.layout import DIRECTIONS, Layout, load_layout
 
 # Above this many (storage cell, grid cell) pairs, pair distances fall back to the Manhattan
@@ -165,7 +166,7 @@ def _mean_smallest(values: np.ndarray, m: int, axis: int) -> np.ndarray:
 
 # ---------------------------------------------------------------------- the bound
 def throughput_bound(
-    layout: str | Layout, config: WarehouseConfig | None = None, **options: Any
+    layout: str | Layout, config: WarehouseConfig | Mapping[str, Any] | None = None, **options: Any
 ) -> BoundResult:
     """Upper bound on the expected deliveries per episode of any controller.
 
@@ -175,9 +176,7 @@ def throughput_bound(
             ``max_steps`` matter); keyword ``options`` override its fields.
     """
     lay = load_layout(layout)
-    cfg = config or WarehouseConfig()
-    if options:
-        cfg = dataclasses.replace(cfg, **options)
+    cfg = as_warehouse_config(config, **options)
     N = cfg.n_agents if cfg.n_agents is not None else lay.n_chargers
     if N > lay.n_chargers:
         raise LayoutError(

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 from agvmarl.config import from_mapping, nest, parse_override
 from agvmarl.errors import ConfigError
@@ -68,6 +68,27 @@ class WarehouseConfig:
 
     def __post_init__(self) -> None:
         self.validate()
+
+
+def as_warehouse_config(
+    config: WarehouseConfig | Mapping[str, Any] | None = None, **options: Any
+) -> WarehouseConfig:
+    """``config`` (a :class:`WarehouseConfig`, a mapping of its fields, or None for the
+    defaults) with keyword ``options`` on top; ConfigError naming a bad key or value."""
+    if isinstance(config, WarehouseConfig):
+        if not options:
+            return config
+        base: dict[str, Any] = {k: getattr(config, k) for k in config.__dataclass_fields__}
+    elif isinstance(config, Mapping):
+        base = dict(config)
+    elif config is None:
+        base = {}
+    else:
+        raise ConfigError(
+            f"config must be a WarehouseConfig or a mapping of its options, got "
+            f"{type(config).__name__}"
+        )
+    return from_mapping(WarehouseConfig, {**base, **options})
 
 
 def warehouse_config_from_overrides(texts: Iterable[str]) -> WarehouseConfig:

@@ -15,14 +15,15 @@ Conventions:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from agvmarl.config import MAX_SEED, from_mapping
+from agvmarl.config import MAX_SEED, check_count
 from agvmarl.errors import ConfigError, LayoutError
-from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.config import WarehouseConfig, as_warehouse_config
 from agvmarl.sim.layout import CHARGER, DIRECTIONS, Layout, load_layout
 
 # AGV status (SPEC §2).
@@ -106,15 +107,11 @@ class WarehouseBatch:
         self,
         layout: str | Layout = "small",
         num_envs: int = 1,
-        config: WarehouseConfig | None = None,
-        **options: object,
+        config: WarehouseConfig | Mapping[str, Any] | None = None,
+        **options: Any,
     ) -> None:
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
-        base = config or WarehouseConfig()
-        if options:
-            merged = {**{k: getattr(base, k) for k in base.__dataclass_fields__}, **options}
-            base = from_mapping(WarehouseConfig, merged)
+        num_envs = check_count(num_envs, "num_envs")
+        base = as_warehouse_config(config, **options)
         self.config = base
         self.layout = load_layout(layout)
         lay = self.layout
@@ -628,8 +625,17 @@ class WarehouseBatch:
         scores = np.asarray(scores)
         if scores.shape != (B, N, N_ACTIONS):
             raise ValueError(f"scores must have shape {(B, N, N_ACTIONS)}, got {scores.shape}")
+        if not np.issubdtype(scores.dtype, np.number) and scores.dtype != bool:
+            raise ValueError(f"scores must be numbers, got dtype {scores.dtype}")
+        if np.issubdtype(scores.dtype, np.floating) and np.isnan(scores).any():
+            raise ValueError("scores must not be NaN (a NaN would win the argmax)")
+        eps = np.asarray(epsilon)
+        if not np.issubdtype(eps.dtype, np.number) or eps.shape not in ((), (B, N)):
+            raise ValueError(f"epsilon must be a number or a (B, N) array, got {epsilon!r}")
+        if not np.all((eps >= 0) & (eps <= 1)):  # False for NaN too
+            raise ValueError(f"epsilon must be in [0, 1], got {epsilon!r}")
         rng = rng or self._explore_rng
-        if np.any(np.asarray(epsilon) > 0):
+        if np.any(eps > 0):
             explore = rng.random((B, N)) < epsilon
             noise = rng.random((B, N, N_ACTIONS))
             scores = np.where(explore[..., None], noise, scores)
@@ -664,12 +670,19 @@ class WarehouseBatch:
         if not np.issubdtype(actions.dtype, np.integer):
             raise ValueError(f"actions must be integers, got dtype {actions.dtype}")
         if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
-            raise ValueError(f"actions must be in 0..{N_ACTIONS - 1}")
+            bad = np.argwhere((actions < 0) | (actions >= N_ACTIONS))[0]
+            raise ValueError(
+                f"actions must be in 0..{N_ACTIONS - 1}; env {bad[0]}, agent {bad[1]} has "
+                f"{actions[tuple(bad)]}"
+            )
         if (self.t >= self.config.max_steps).any():
             raise RuntimeError("step() after the episode was truncated; call reset() first")
         actions = actions.astype(np.int64)
         if order is not None:
-            order = np.asarray(order, dtype=np.int64)
+            order = np.asarray(order)
+            if not np.issubdtype(order.dtype, np.integer):  # 0.5 … 7.5 would truncate silently
+                raise ValueError(f"order must be integers, got dtype {order.dtype}")
+            order = order.astype(np.int64)
             if order.shape != (B, N) or not (np.sort(order, axis=1) == self._agent_ids).all():
                 raise ValueError(f"order must be a permutation of 0..{N - 1} per environment")
             if not np.array_equal(order, self.order):

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from agvmarl.errors import LayoutError
+from agvmarl.config import check_seed
+from agvmarl.errors import ConfigError, LayoutError
 
 AISLE, WALL, SHELF, EMPTY_STORAGE, CHARGER, PSE, PICKER = range(7)
 CHAR_TO_CODE = {
@@ -104,6 +105,8 @@ class Layout:
 
 def parse_layout(text: str, name: str = "<string>") -> Layout:
     """Parse and validate layout text; raises :class:`LayoutError` naming file, row and column."""
+    if not isinstance(text, str):
+        raise LayoutError(name, f"layout text must be a str, got {type(text).__name__}")
     lines = [line.rstrip("\r") for line in text.splitlines()]
     while lines and not lines[-1].strip():
         lines.pop()
@@ -280,6 +283,11 @@ def load_layout(spec: str | Path | Layout) -> Layout:
     return parse_layout(text, name=text_spec)
 
 
+# Generated layouts stay below this many cells (a 1000 x 1000 warehouse), so a typo in a
+# parameter cannot ask for terabytes.
+MAX_GENERATED_CELLS = 1_000_000
+
+
 def generate_layout(
     block_rows: int = 3,
     block_cols: int = 3,
@@ -309,8 +317,16 @@ def generate_layout(
         ("stations", stations, 1),
         ("chargers", chargers, 1),
     ):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer):
+            raise LayoutError("<generated>", f"{label} must be an integer, got {value!r}")
         if value < low:
             raise LayoutError("<generated>", f"{label} must be >= {low}, got {value}")
+    if isinstance(empty_fraction, bool) or not isinstance(empty_fraction, int | float):
+        raise LayoutError("<generated>", f"empty_fraction must be a number, got {empty_fraction!r}")
+    try:
+        check_seed(seed)
+    except ConfigError as exc:
+        raise LayoutError("<generated>", str(exc)) from None
     if not 0.0 <= empty_fraction < 1.0:
         raise LayoutError("<generated>", f"empty_fraction must be in [0, 1), got {empty_fraction}")
     if block_height >= 3 and block_width >= 3:
@@ -323,6 +339,10 @@ def generate_layout(
     # Charger rows (as many as the chargers need), an aisle, blocks + aisles, PSE row, wall row.
     charger_rows = -(-chargers // cols)
     rows = charger_rows + block_rows * (block_height + 1) + 2
+    if rows * cols > MAX_GENERATED_CELLS:
+        raise LayoutError(
+            "<generated>", f"{rows} x {cols} cells; at most {MAX_GENERATED_CELLS} are generated"
+        )
     if 2 * stations > cols:
         raise LayoutError("<generated>", f"{stations} stations do not fit in {cols} columns")
     grid = np.full((rows, cols), ".", dtype="<U1")

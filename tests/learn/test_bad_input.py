@@ -11,7 +11,7 @@ import yaml
 from agvmarl.cli import main
 from agvmarl.errors import ConfigError
 from agvmarl.learn.api import train
-from agvmarl.learn.config import resolve_config
+from agvmarl.learn.config import TrainConfig, resolve_config
 
 from .conftest import TINY
 
@@ -193,3 +193,47 @@ def test_the_sweeps_own_resume_command_is_accepted(
     assert main(argv) == 0
     capsys.readouterr()
     assert main([*argv, "--resume"]) == 0, capsys.readouterr().err
+
+
+def test_train_refuses_what_it_cannot_honour_before_any_work(tmp_path: Path) -> None:
+    out = tmp_path / "r"
+    with pytest.raises(ConfigError, match="layout 'small' as an argument but 'large' in config"):
+        train("small", config={**TINY, "layout": "large"}, out=out)
+    with pytest.raises(ConfigError, match="algo 'iql' as an argument but 'vdn' in config"):
+        train("small", "iql", {**TINY, "algo": "vdn"}, out=out)
+    with pytest.raises(ConfigError, match="config must be a mapping .* preset="):
+        train("small", config="quick", out=out)  # type: ignore[arg-type]
+    # A TrainConfig built by hand is checked like any other.
+    with pytest.raises(ConfigError, match="total_steps must be >= 1"):
+        train("small", config=TrainConfig(total_steps=-3), out=out)
+    with pytest.raises(ConfigError, match="algo 'vdn' as an argument but 'iql' in config"):
+        train("small", "vdn", TrainConfig(algo="iql", mixer="none", w_global=0.0), out=out)
+    file = tmp_path / "a-file"
+    file.write_text("x")
+    with pytest.raises(ConfigError, match="is a file, not a run directory"):
+        train("small", config=dict(TINY), out=file)
+    assert not out.exists()
+
+
+def test_a_config_layout_alone_chooses_the_layout(tmp_path: Path) -> None:
+    cfg = resolve_config("iql", overrides={**TINY, "layout": "large"})
+    assert cfg.layout == "large"  # what train(config={"layout": "large"}) now trains on
+
+
+def test_evaluate_and_policies_check_their_arguments(run_dir: Path) -> None:
+    from agvmarl.learn.api import load_run
+    from agvmarl.learn.policy import load_policy
+    from agvmarl.policy import run_episodes
+    from agvmarl.sim.config import WarehouseConfig
+
+    run = load_run(run_dir)
+    for bad in (0, 1.5, "2", True):
+        with pytest.raises(ConfigError, match="episodes must be a positive integer"):
+            run.evaluate(episodes=bad)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="seed must be"):
+        run.evaluate(episodes=1, seed=1.5)  # type: ignore[arg-type]
+    policy = load_policy(run_dir)
+    with pytest.raises(ConfigError, match=r"observations of shape \(2, 9, 9\).*\(2, 5, 5\)"):
+        run_episodes(policy, "small", 1, config=WarehouseConfig(view_size=5, max_steps=3))
+    with pytest.raises(ConfigError, match="policy must have reset"):
+        run_episodes("greedy", "small", 1)  # type: ignore[arg-type]

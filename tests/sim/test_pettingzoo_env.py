@@ -3,6 +3,7 @@ agvmarl/pettingzoo_env.py."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import warnings
@@ -139,6 +140,26 @@ def test_parallel_missing_agents_stop_and_unknown_agents_fail() -> None:
     assert snap(e.unwrapped.core).pos == before.pos
     with pytest.raises(ValueError, match="unknown"):
         e.step({"robot_9": 1})
+
+
+@pytest.mark.parametrize("action", [1.7, True, "1", None])
+def test_parallel_and_aec_refuse_actions_that_are_not_integers(action: object) -> None:
+    e = parallel_env("small", seed=0)
+    e.reset()
+    with pytest.raises(ValueError, match=f"agv_0: .*{re.escape(repr(action))}"):
+        e.step({"agv_0": action})  # 1.7 used to play action 1
+    aec = env("small", seed=0)
+    aec.reset()
+    with pytest.raises(ValueError, match="agv_"):
+        aec.step(action)
+
+
+def test_numpy_integer_actions_are_actions() -> None:
+    e = parallel_env("small", seed=0)
+    e.reset()
+    e.step({"agv_0": np.int64(1), "agv_1": np.array(2)})  # what Discrete.sample() gives
+    with pytest.raises(ValueError, match="agv_0: action must be in 0..4, got 7"):
+        e.step({"agv_0": 7})
 
 
 def test_factories_reject_bad_options() -> None:

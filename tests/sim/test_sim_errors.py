@@ -99,11 +99,23 @@ def test_parse_layout_names_the_source() -> None:
         {"chargers": 0},
         {"stations": 9},
         {"block_height": 3, "block_width": 3},
+        {"block_rows": True},
+        {"block_rows": "3"},
+        {"block_rows": 2.5},
+        {"empty_fraction": "0.1"},
+        {"seed": -1},
+        {"block_rows": 10**6, "block_cols": 10**6},  # would be terabytes
+        {"chargers": 10**9},
     ],
 )
 def test_generate_layout_rejects_bad_parameters(kwargs: dict) -> None:
-    with pytest.raises(LayoutError):
+    with pytest.raises(LayoutError, match=next(iter(kwargs)) + "|cells"):
         generate_layout(**kwargs)
+
+
+def test_layout_text_must_be_text() -> None:
+    with pytest.raises(LayoutError, match="layout text must be a str, got bytes"):
+        parse_layout(b"C.E\n.oP\n")
 
 
 def test_generate_layout_puts_many_chargers_on_several_rows() -> None:
@@ -149,8 +161,46 @@ def test_config_validates_on_construction(key: str, value: object) -> None:
 
 
 def test_num_envs_must_be_positive() -> None:
-    with pytest.raises(ConfigError, match="num_envs"):
-        WarehouseBatch("small", num_envs=0)
+    for bad in (0, True, 2.0):
+        with pytest.raises(ConfigError, match="num_envs"):
+            WarehouseBatch("small", num_envs=bad)
+
+
+def test_config_may_be_a_mapping_and_nothing_else() -> None:
+    assert WarehouseBatch("small", config={"max_steps": 7}).config.max_steps == 7
+    with pytest.raises(ConfigError, match="unknown config key max_step"):
+        WarehouseBatch("small", config={"max_step": 7})
+    with pytest.raises(ConfigError, match="config must be a WarehouseConfig or a mapping"):
+        WarehouseBatch("small", config="max_steps=7")
+
+
+def test_numpy_integers_and_non_finite_numbers() -> None:
+    import numpy as np
+
+    from agvmarl.config import from_mapping
+    from agvmarl.learn.config import TrainConfig
+
+    assert WarehouseBatch("small", n_agents=np.int64(2)).n_agents == 2
+    for key in ("lr", "w_local", "gamma"):
+        for value in (float("inf"), float("nan")):
+            with pytest.raises(ConfigError, match=f"{key}: expected a finite number"):
+                from_mapping(TrainConfig, {key: value})
+
+
+def test_choose_refuses_nan_scores_and_epsilon_outside_0_1() -> None:
+    import numpy as np
+
+    core = WarehouseBatch("small", num_envs=2)
+    core.reset(seed=0)
+    scores = np.zeros((2, core.n_agents, 5))
+    scores[0, 0, 0] = np.nan  # would win every argmax: silently STOP
+    with pytest.raises(ValueError, match="NaN"):
+        core.choose(scores)
+    for eps in (-0.1, 2.0, float("nan")):
+        with pytest.raises(ValueError, match=r"epsilon must be in \[0, 1\]"):
+            core.choose(np.zeros_like(scores), epsilon=eps)
+    with pytest.raises(ValueError, match="scores must be numbers"):
+        core.choose(np.full(scores.shape, "a"))
 
 
 def test_step_rejects_malformed_actions() -> None:
@@ -161,6 +211,10 @@ def test_step_rejects_malformed_actions() -> None:
             core.step(bad)
     with pytest.raises(ValueError):
         core.step([[0] * n] * 2, order=[[0] * n] * 2)  # not a permutation
+    with pytest.raises(ValueError, match="order must be integers"):  # 0.5 … would truncate
+        core.step([[0] * n] * 2, order=[[i + 0.5 for i in range(n)]] * 2)
+    with pytest.raises(ValueError, match="env 1, agent 2 has 9"):
+        core.step([[0] * n, [0, 0, 9] + [0] * (n - 3)])
 
 
 def test_set_options_may_be_written_bare_or_as_the_learners_spell_them():
