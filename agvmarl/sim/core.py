@@ -1040,8 +1040,17 @@ class WarehouseBatch:
             np.where(cells >= 0, self.cell_col[cells], -1),
         )
 
+    def _check_env(self, env: int) -> int:
+        """``env`` if it names one of the B environments (no negative indexing), else ValueError."""
+        if isinstance(env, bool) or not isinstance(env, int | np.integer):
+            raise ValueError(f"env must be an integer index, got {env!r}")
+        if not 0 <= env < self.num_envs:
+            raise ValueError(f"env must be in 0..{self.num_envs - 1}, got {env}")
+        return int(env)
+
     def agent_info(self, env: int = 0) -> list[dict[str, object]]:
         """Per-agent ground truth of one environment (positions as (row, col))."""
+        env = self._check_env(env)
         rows, cols = self.rc(self.pos[env])
         trows, tcols = self.rc(self.target[env])
         return [
@@ -1061,6 +1070,7 @@ class WarehouseBatch:
 
     def snapshot(self, env: int = 0) -> dict[str, object]:
         """JSON-ready picture of one environment now (for replays): cells as [row, col]."""
+        env = self._check_env(env)
         rows, cols = self.rc(self.pos[env])
         trows, tcols = self.rc(self.target[env])
         metrics = self.episode_metrics()

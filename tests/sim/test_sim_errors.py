@@ -278,3 +278,14 @@ def test_layout_names_that_are_empty_or_a_folder(tmp_path: Path) -> None:
         load_layout("")
     with pytest.raises(LayoutError, match="a folder, not a layout file"):
         load_layout(str(tmp_path))
+
+
+def test_one_environments_views_take_a_valid_index() -> None:
+    core = WarehouseBatch("small", num_envs=2)
+    core.reset(seed=0)
+    assert core.snapshot(1)["t"] == 0
+    for bad in (-1, 2, 1.0):  # -1 used to give the last environment
+        with pytest.raises(ValueError, match="env must be"):
+            core.agent_info(bad)  # type: ignore[arg-type]
+        with pytest.raises(ValueError, match="env must be"):
+            core.snapshot(bad)  # type: ignore[arg-type]
