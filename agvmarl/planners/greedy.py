@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agvmarl.config import check_seed
 from agvmarl.planners.common import Distances, candidate_cells, episode_seed
 from agvmarl.sim.core import MOVE_DIR, N_ACTIONS, PICKING, STOP, WarehouseBatch
 
@@ -32,7 +33,7 @@ class GreedyPlanner:
     def __init__(self, seed: int = 0, patience: int | None = 1) -> None:
         if patience is not None and (not isinstance(patience, int) or patience < 1):
             raise ValueError(f"patience must be a positive integer or None, got {patience!r}")
-        self.seed = int(seed)
+        self.seed = check_seed(seed)  # 1.5 or -1 is an error, not seed 1
         self.patience = patience
         self._rng = np.random.default_rng(self.seed)
         self._stuck: np.ndarray | None = None

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agvmarl.config import check_seed
 from agvmarl.planners.common import (
     Distances,
     actions_to_cells,
@@ -51,7 +52,7 @@ class PIBTPlanner:
     def __init__(self, seed: int = 0, max_depth: int = 256) -> None:
         if not isinstance(max_depth, int) or max_depth < 1:
             raise ValueError(f"max_depth must be a positive integer, got {max_depth!r}")
-        self.seed = int(seed)
+        self.seed = check_seed(seed)  # 1.5 or -1 is an error, not seed 1
         self.max_depth = max_depth
         self._env: WarehouseBatch | None = None
 

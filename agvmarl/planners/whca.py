@@ -29,6 +29,7 @@ import random
 
 import numpy as np
 
+from agvmarl.config import check_seed
 from agvmarl.planners.common import Distances, actions_to_cells, commit_order, episode_seed
 from agvmarl.sim.core import PICKING, WarehouseBatch
 
@@ -58,7 +59,7 @@ class WHCAPlanner:
         self.window = window
         self.repair_rounds = repair_rounds
         self.max_expansions = max_expansions
-        self.seed = int(seed)
+        self.seed = check_seed(seed)  # 1.5 or -1 is an error, not seed 1
         self._env: WarehouseBatch | None = None
 
     def reset(self, env: WarehouseBatch) -> None:

@@ -13,7 +13,7 @@ import yaml
 
 from agvmarl.cli import main
 from agvmarl.errors import ConfigError
-from agvmarl.planners import make_planner, planner_names
+from agvmarl.planners import GreedyPlanner, PIBTPlanner, WHCAPlanner, make_planner, planner_names
 from agvmarl.planners.common import ACTION_FOR, actions_to_cells, commit_order
 from agvmarl.planners.whca import resolve_first_steps
 from agvmarl.policy import Policy, load_policy, run_episodes
@@ -197,3 +197,10 @@ def test_planner_options_of_the_wrong_type_are_named(name, options, message) -> 
 def test_baseline_names_a_run_seed_whose_episodes_overflow(capsys) -> None:
     assert main(["baseline", "--planner", "greedy", "--seed", str(2**63 - 1)]) == 2
     assert "--seed 9223372036854775807: its episodes would play seeds" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("cls", [GreedyPlanner, PIBTPlanner, WHCAPlanner])
+@pytest.mark.parametrize("seed", [1.5, -1, True])
+def test_planner_classes_refuse_seeds_that_are_not_seeds(cls, seed) -> None:
+    with pytest.raises(ValueError, match="seed must be"):  # 1.5 used to become seed 1
+        cls(seed=seed)
