@@ -139,8 +139,10 @@ def train(
         resume: continue the run in ``out`` from its last checkpoint.
         progress: show a progress bar.
     """
-    layout = env_fn if isinstance(env_fn, str) or env_fn is None else None
+    layout = env_fn if isinstance(env_fn, str) else None
     if isinstance(config, TrainConfig):
+        if preset is not None:
+            raise ConfigError("preset applies to config keys, not to a resolved TrainConfig")
         given = {"algo": config.algo}  # its layout is always set: env_fn (if a name) wins
         cfg = from_mapping(TrainConfig, to_mapping(config))  # built by hand: check it too
     elif isinstance(config, Mapping) or config is None:

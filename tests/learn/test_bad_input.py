@@ -206,6 +206,8 @@ def test_train_refuses_what_it_cannot_honour_before_any_work(tmp_path: Path) -> 
     # A TrainConfig built by hand is checked like any other.
     with pytest.raises(ConfigError, match="total_steps must be >= 1"):
         train("small", config=TrainConfig(total_steps=-3), out=out)
+    with pytest.raises(ConfigError, match="preset applies to config keys"):
+        train("small", config=TrainConfig(), preset="quick", out=out)
     with pytest.raises(ConfigError, match="algo 'vdn' as an argument but 'iql' in config"):
         train("small", "vdn", TrainConfig(algo="iql", mixer="none", w_global=0.0), out=out)
     file = tmp_path / "a-file"
