@@ -181,8 +181,9 @@ class Learner:
         if self.cfg.grad_clip > 0:
             norm = torch.nn.utils.clip_grad_norm_(self.params, self.cfg.grad_clip)
         else:
+            zero = torch.zeros((), device=self.device)
             grads = [p.grad for p in self.params if p.grad is not None]
-            norm = torch.sqrt(sum(((g**2).sum() for g in grads), torch.zeros(())))
+            norm = torch.sqrt(sum(((g**2).sum() for g in grads), zero))
         self.optimizer.step()
         self.updates += 1
         # Hard copies every interval; a soft (Polyak) target moves a little at every update.
