@@ -34,9 +34,14 @@ MAX_RUN_SEED = 2**31 - 1
 HELD_OUT_SEED = 999_000_000
 
 
+def is_integer(value: Any) -> bool:
+    """True for a Python or NumPy integer; False for a bool (``True`` is an int to Python)."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
 def check_seed(value: int, what: str = "seed") -> int:
     """``value`` if it is an integer in 0 … 2**63 − 1, else a ConfigError naming ``what``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+    if not is_integer(value):
         raise ConfigError(f"{what} must be an integer, got {value!r}")
     if not 0 <= int(value) <= MAX_SEED:
         raise ConfigError(f"{what} must be in 0 … 2**63-1, got {int(value)}")
@@ -45,7 +50,7 @@ def check_seed(value: int, what: str = "seed") -> int:
 
 def check_count(value: Any, what: str) -> int:
     """``value`` as an int if it is a whole number >= 1 (not a bool), else a ConfigError."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+    if not is_integer(value) or value < 1:
         raise ConfigError(f"{what} must be a positive integer, got {value!r}")
     return int(value)
 
@@ -92,7 +97,7 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
             return value
         raise ConfigError(f"{key}: expected true or false, got {value!r}")
     if annotation is int:
-        if isinstance(value, int | np.integer) and not isinstance(value, bool):
+        if is_integer(value):
             return int(value)
         if isinstance(value, float | np.floating) and float(value).is_integer():
             return int(value)

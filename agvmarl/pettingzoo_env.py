@@ -46,6 +46,7 @@ from gymnasium import spaces
 from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils import wrappers
 
+from agvmarl.config import is_integer
 from agvmarl.errors import ConfigError
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.core import N_ACTIONS, SCALAR_METRICS, STOP, WarehouseBatch
@@ -83,7 +84,7 @@ class _WarehouseMixin:
             raise ConfigError(
                 f"render_mode must be None or one of {', '.join(RENDER_MODES)}; got {render_mode!r}"
             )
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)):
+        if seed is not None and not is_integer(seed):
             raise ConfigError(f"seed must be an integer or None, got {seed!r}")
         self.render_mode = render_mode
         self.core = WarehouseBatch(layout, num_envs=1, **options)

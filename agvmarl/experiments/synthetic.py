@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from agvmarl.experiments.runs import read_status
 from agvmarl.policy import METRIC_COLUMNS
 
 # How well each made-up algorithm ends up (fraction of the way from random to good), so the
@@ -79,7 +80,7 @@ def write_synthetic_run(
         with metrics_path.open(newline="") as fh:
             done_steps = [int(float(r["training_step"])) for r in csv.DictReader(fh)]
         done = max(done_steps, default=-1)
-    status = _read_status(run_dir)
+    status = read_status(run_dir)
     resumed = int(status.get("resumed", 0)) + (1 if done >= 0 else 0)
     all_steps = np.array([0]) if planner else np.arange(0, total_steps + 1, eval_every)
     if planner:
@@ -112,14 +113,6 @@ def write_synthetic_run(
         json.dumps({"state": state, "resumed": resumed, "updated": time.time()})
     )
     return state
-
-
-def _read_status(run_dir: Path) -> dict[str, Any]:
-    try:
-        data = json.loads((run_dir / "status.json").read_text())
-    except (OSError, ValueError):
-        return {}
-    return data if isinstance(data, dict) else {}
 
 
 def synthetic_run_fn(spec: Any) -> str:

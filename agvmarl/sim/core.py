@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from agvmarl.config import MAX_SEED, check_count
+from agvmarl.config import MAX_SEED, check_count, is_integer
 from agvmarl.errors import ConfigError, LayoutError
 from agvmarl.sim.config import WarehouseConfig, as_warehouse_config
 from agvmarl.sim.layout import CHARGER, DIRECTIONS, Layout, load_layout
@@ -1042,7 +1042,7 @@ class WarehouseBatch:
 
     def _check_env(self, env: int) -> int:
         """``env`` if it names one of the B environments (no negative indexing), else ValueError."""
-        if isinstance(env, bool) or not isinstance(env, int | np.integer):
+        if not is_integer(env):
             raise ValueError(f"env must be an integer index, got {env!r}")
         if not 0 <= env < self.num_envs:
             raise ValueError(f"env must be in 0..{self.num_envs - 1}, got {env}")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agvmarl.config import check_seed
+from agvmarl.config import check_seed, is_integer
 from agvmarl.errors import ConfigError, LayoutError
 
 AISLE, WALL, SHELF, EMPTY_STORAGE, CHARGER, PSE, PICKER = range(7)
@@ -317,7 +317,7 @@ def generate_layout(
         ("stations", stations, 1),
         ("chargers", chargers, 1),
     ):
-        if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        if not is_integer(value):
             raise LayoutError("<generated>", f"{label} must be an integer, got {value!r}")
         if value < low:
             raise LayoutError("<generated>", f"{label} must be >= {low}, got {value}")
