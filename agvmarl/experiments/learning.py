@@ -17,6 +17,11 @@ table answers "how good in the end"; this table answers the rest, per run, on on
 
 Over the seeds of one (layout, algorithm), speed and steadiness get a mean with a 95 %
 Student-t interval. Planners are not trained and are left out.
+
+Against a reference algorithm (``qmix-local`` by default, as in ``compare.md``), runs are
+also paired by seed (a learner run of seed K evaluates on the same episodes whatever its
+algorithm): in how many pairs is the reference faster, and steadier, with an exact sign test
+over the untied pairs. A run that never covers its gain is slower than one that does.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from agvmarl.experiments.runs import HIGHER_IS_BETTER, METRIC_LABELS, Run, final_values, group_runs
-from agvmarl.experiments.stats import Summary, summarize
+from agvmarl.experiments.stats import Summary, sign_test_p, summarize
 
 
 @dataclass(frozen=True)
@@ -130,6 +135,74 @@ def learning_table(
     return rows
 
 
+@dataclass(frozen=True)
+class PairCount:
+    """Seed pairs (reference run, other run) of one layout, counted one way.
+
+    Attributes:
+        pairs: seeds both algorithms have a finished run of.
+        reference_better: pairs where the reference is better (faster, or steadier).
+        other_better: pairs where the other algorithm is.
+        p_value: exact two-sided sign test over the untied pairs (NaN if all tie).
+    """
+
+    pairs: int
+    reference_better: int
+    other_better: int
+    p_value: float
+
+
+@dataclass
+class PairedRow:
+    """One algorithm against the reference on one layout, its runs paired by seed."""
+
+    layout: str
+    algo: str
+    reference: str
+    faster: PairCount
+    steadier: PairCount
+
+
+def _count(pairs: list[tuple[float, float]]) -> PairCount:
+    """``(reference, other)`` values where lower is better; NaN loses to any number."""
+    ref_better = other_better = 0
+    for ref, other in pairs:
+        ref_key = math.inf if math.isnan(ref) else ref
+        other_key = math.inf if math.isnan(other) else other
+        ref_better += ref_key < other_key
+        other_better += other_key < ref_key
+    return PairCount(len(pairs), ref_better, other_better, sign_test_p(ref_better, other_better))
+
+
+def paired_table(rows: Sequence[LearningRow], reference: str = "qmix-local") -> list[PairedRow]:
+    """Per layout with ``reference`` runs: every other learner against it, paired by seed.
+
+    Faster: fewer steps to the fraction of the gain. Steadier: a lower late sd. Runs
+    without a seed, and seeds only one of the two algorithms has, are left out.
+    """
+    out = []
+    by_layout: dict[str, dict[str, LearningRow]] = {}
+    for row in rows:
+        by_layout.setdefault(row.layout, {})[row.algo] = row
+    for layout, by_algo in by_layout.items():
+        base = by_algo.get(reference)
+        if base is None:
+            continue
+        ref_runs = {p.run.seed: p for p in base.runs if p.run.seed is not None}
+        for algo, row in by_algo.items():
+            if algo == reference:
+                continue
+            matched = [(ref_runs[p.run.seed], p) for p in row.runs if p.run.seed in ref_runs]
+            if not matched:
+                continue
+            faster = _count([(a.steps_to_fraction, b.steps_to_fraction) for a, b in matched])
+            # A late sd of NaN (fewer than two late evaluations) says nothing: left out.
+            steady = [(a.late_sd, b.late_sd) for a, b in matched]
+            steadier = _count([(a, b) for a, b in steady if not (math.isnan(a) or math.isnan(b))])
+            out.append(PairedRow(layout, algo, reference, faster, steadier))
+    return out
+
+
 def _num(value: float, digits: int) -> str:
     return f"{value:.{digits}f}" if math.isfinite(value) else "–"
 
@@ -143,9 +216,13 @@ def _mean_ci(s: Summary, digits: int) -> str:
 
 
 def learning_markdown(
-    rows: Sequence[LearningRow], measure: Measure = Measure(), note: str = ""
+    rows: Sequence[LearningRow],
+    measure: Measure = Measure(),
+    note: str = "",
+    paired: Sequence[PairedRow] = (),
 ) -> str:
-    """The table as Markdown: speed and steadiness (mean ± 95 % CI, then per seed), finals."""
+    """The table as Markdown: speed and steadiness (mean ± 95 % CI, then per seed), finals;
+    then, if given, the seed-paired counts of :func:`paired_table`."""
     pct = f"{100 * measure.fraction:g} %"
     late_pct = f"{100 * measure.late_from:g} %"
     window = measure.window
@@ -184,7 +261,35 @@ def learning_markdown(
         "Mean ± half width of the 95 % Student-t interval over seeds; the per-seed values "
         "are in the order of the seeds column." + (f" {note}" if note else "")
     )
+    if paired:
+        lines += ["", *_paired_lines(paired)]
     return "\n".join(lines) + "\n"
+
+
+def _paired_lines(paired: Sequence[PairedRow]) -> list[str]:
+    def cell(c: PairCount) -> tuple[str, str]:
+        return f"{c.reference_better} : {c.other_better}", _num(c.p_value, 3)
+
+    reference = paired[0].reference
+    lines = [
+        f"| layout | {reference} against | seed pairs | faster (ref : other) | sign p "
+        "| steadier (ref : other) | sign p |",
+        "|---|---|--:|--:|--:|--:|--:|",
+    ]
+    for r in paired:
+        fast, steady = cell(r.faster), cell(r.steadier)
+        lines.append(
+            f"| {r.layout} | {r.algo} | {r.faster.pairs} | {fast[0]} | {fast[1]} "
+            f"| {steady[0]} | {steady[1]} |"
+        )
+    lines += [
+        "",
+        f"Runs paired by seed: in how many pairs {reference} is faster (fewer steps to the "
+        "fraction of its gain; a run that never gets there is the slower) or steadier (lower "
+        "late sd) than the other algorithm, and the other way round; ties count for neither. "
+        "Sign p: exact two-sided sign test over the untied pairs.",
+    ]
+    return lines
 
 
 def write_learning_csv(

@@ -23,6 +23,7 @@ from agvmarl.experiments.learning import (
     Measure,
     learning_markdown,
     learning_table,
+    paired_table,
     write_learning_csv,
 )
 from agvmarl.experiments.runs import (
@@ -709,7 +710,8 @@ def plot_results(
     learning = learning_table(complete, measure, confidence)
     if learning:
         md = tables_dir / "learning.md"
-        md.write_text(learning_markdown(learning, measure, note))
+        paired = paired_table(learning, reference)
+        md.write_text(learning_markdown(learning, measure, note, paired))
         written.append(md)
         written.append(write_learning_csv(learning, tables_dir / "learning.csv", measure))
     else:  # planners only: no learning table, and none left from an earlier call

@@ -205,3 +205,19 @@ def welch_difference(
     t = diff / se
     p = 2.0 * (1.0 - t_cdf(abs(t), df))
     return Difference(n_a, n_b, diff, t_ppf(0.5 + confidence / 2.0, df) * se, df, t, p)
+
+
+def sign_test_p(wins: int, losses: int) -> float:
+    """Exact two-sided sign test: p of a split at least as uneven as ``wins``:``losses``.
+
+    Under the null each of the ``n = wins + losses`` untied pairs goes either way with
+    probability 1/2, so ``p = min(1, 2 · P[Binomial(n, 1/2) <= min(wins, losses)])``; NaN
+    when there is no untied pair. Ties are the caller's to drop.
+    """
+    if wins < 0 or losses < 0:
+        raise ValueError(f"wins and losses must be >= 0, got {wins}, {losses}")
+    n = wins + losses
+    if n == 0:
+        return math.nan
+    tail = sum(math.comb(n, i) for i in range(min(wins, losses) + 1))
+    return min(1.0, 2.0 * tail / 2.0**n)

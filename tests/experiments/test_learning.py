@@ -108,3 +108,44 @@ def test_plot_writes_the_learning_table_only_with_learner_runs(tmp_path):
         (line,) = list(csv.DictReader(fh))
     assert line["seed"] == "0" and float(line["steps_to_fraction"]) == 80.0
     assert float(line["late_sd"]) == pytest.approx(2.0) and line["metric"] == "deliveries"
+
+
+# Covers 90 % of its gain (0 -> 10) at step 50, when the trailing 5-mean first reaches 10
+# (steps 10-40 give 5, 6.67, 7.5, 8); late sd 0.
+FAST = [0, 10, 10, 10, 10, 10, 10, 10, 10, 10]
+
+
+def test_runs_paired_by_seed_against_the_reference(tmp_path):
+    make(tmp_path, "qmix-local", 0, FAST, algo="qmix-local")
+    make(tmp_path, "qmix-local", 1, RISING, algo="qmix-local")
+    make(tmp_path, "iql", 0, RISING)  # seed 0: the reference is faster (50 < 80), steadier (0 < 2)
+    make(tmp_path, "iql", 1, RISING)  # seed 1: the same curve, a tie both ways
+    make(tmp_path, "iql", 2, FAST)  # no reference run of seed 2: unpaired
+    make(tmp_path, "vdn", 0, [5] * 10, algo="vdn")  # never gains: slower; late sd 0 ties
+    rows = learning.learning_table(find_runs(tmp_path))
+    paired = {r.algo: r for r in learning.paired_table(rows, "qmix-local")}
+    assert set(paired) == {"iql", "vdn"}
+    iql, vdn = paired["iql"], paired["vdn"]
+    assert (iql.faster.pairs, iql.faster.reference_better, iql.faster.other_better) == (2, 1, 0)
+    assert (iql.steadier.reference_better, iql.steadier.other_better) == (1, 0)
+    assert iql.faster.p_value == 1.0  # one untied pair: p = 2 * 1/2
+    assert (vdn.faster.pairs, vdn.faster.reference_better, vdn.faster.other_better) == (1, 1, 0)
+    assert (vdn.steadier.reference_better, vdn.steadier.other_better) == (0, 0)
+    assert math.isnan(vdn.steadier.p_value)
+    assert learning.paired_table(rows, "qmix") == []  # no runs of the reference
+    md = learning.learning_markdown(rows, paired=learning.paired_table(rows))
+    assert "| small | iql | 2 | 1 : 0 | 1.000 | 1 : 0 | 1.000 |" in md
+    assert "| small | vdn | 1 | 1 : 0 | 1.000 | 0 : 0 | – |" in md
+
+
+def test_plot_writes_the_paired_counts_against_its_reference(tmp_path):
+    for seed in range(3):
+        make(tmp_path, "qmix-local", seed, FAST, algo="qmix-local")
+        make(tmp_path, "iql", seed, RISING)
+    plots.plot_results(tmp_path, formats=("png",), reference="qmix-local")
+    md = (tmp_path / "tables" / "learning.md").read_text()
+    # 3 : 0 untied pairs: p = 2 / 2**3.
+    assert "| small | iql | 3 | 3 : 0 | 0.250 | 3 : 0 | 0.250 |" in md
+    plots.plot_results(tmp_path, formats=("png",), reference="iql")
+    md = (tmp_path / "tables" / "learning.md").read_text()
+    assert "| layout | iql against |" in md and "| small | qmix-local | 3 | 0 : 3 |" in md

@@ -7,6 +7,7 @@ from agvmarl.experiments.stats import (
     betainc,
     iqm,
     mean_ci,
+    sign_test_p,
     summarize,
     t_cdf,
     t_ppf,
@@ -118,3 +119,14 @@ def test_welch_difference_degenerate_groups():
     assert (same.diff, same.half_width, same.p_value, same.n_b) == (0.0, 0.0, 1.0, 2)
     apart = welch_difference([3.0, 3.0], [2.0, 2.0])
     assert (apart.diff, apart.half_width, apart.p_value) == (1.0, 0.0, 0.0)
+
+
+def test_sign_test_by_hand():
+    # 10 : 0 -> 2 * C(10, 0) / 2**10; 4 : 1 -> 2 * (C(5,0) + C(5,1)) / 32 = 12 / 32.
+    assert sign_test_p(10, 0) == pytest.approx(2 / 1024)
+    assert sign_test_p(4, 1) == pytest.approx(0.375)
+    assert sign_test_p(1, 4) == sign_test_p(4, 1)
+    assert sign_test_p(3, 3) == 1.0  # 2 * 42/64 > 1: capped
+    assert math.isnan(sign_test_p(0, 0))
+    with pytest.raises(ValueError, match="wins and losses"):
+        sign_test_p(-1, 2)
