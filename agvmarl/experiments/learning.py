@@ -21,7 +21,9 @@ Student-t interval. Planners are not trained and are left out.
 Against a reference algorithm (``qmix-local`` by default, as in ``compare.md``), runs are
 also paired by seed (a learner run of seed K evaluates on the same episodes whatever its
 algorithm): in how many pairs is the reference faster, and steadier, with an exact sign test
-over the untied pairs. A run that never covers its gain is slower than one that does.
+over the untied pairs. A run without a speed (no gain) is slower than one with; two such
+runs tie. "Faster" compares each run's steps to its *own* gain: a run that learns little,
+early, counts as fast; the final table says how much each learnt.
 """
 
 from __future__ import annotations
@@ -34,7 +36,14 @@ from pathlib import Path
 
 import numpy as np
 
-from agvmarl.experiments.runs import HIGHER_IS_BETTER, METRIC_LABELS, Run, final_values, group_runs
+from agvmarl.experiments.runs import (
+    HIGHER_IS_BETTER,
+    METRIC_LABELS,
+    Run,
+    check_unique,
+    final_values,
+    group_runs,
+)
 from agvmarl.experiments.stats import Summary, sign_test_p, summarize
 
 
@@ -140,7 +149,8 @@ class PairCount:
     """Seed pairs (reference run, other run) of one layout, counted one way.
 
     Attributes:
-        pairs: seeds both algorithms have a finished run of.
+        pairs: seeds both algorithms have a finished run of (for steadiness, less those
+            where either run has no late sd).
         reference_better: pairs where the reference is better (faster, or steadier).
         other_better: pairs where the other algorithm is.
         p_value: exact two-sided sign test over the untied pairs (NaN if all tie).
@@ -177,9 +187,12 @@ def _count(pairs: list[tuple[float, float]]) -> PairCount:
 def paired_table(rows: Sequence[LearningRow], reference: str = "qmix-local") -> list[PairedRow]:
     """Per layout with ``reference`` runs: every other learner against it, paired by seed.
 
-    Faster: fewer steps to the fraction of the gain. Steadier: a lower late sd. Runs
-    without a seed, and seeds only one of the two algorithms has, are left out.
+    Faster: fewer steps to the fraction of the gain. Steadier: a lower late sd (pairs where
+    either run has none are left out). Runs without a seed, and seeds only one of the two
+    algorithms has, are left out; two runs of one seed are an AgvmarlError (they are not
+    independent pairs).
     """
+    check_unique([p.run for row in rows for p in row.runs])
     out = []
     by_layout: dict[str, dict[str, LearningRow]] = {}
     for row in rows:
@@ -262,14 +275,15 @@ def learning_markdown(
         "are in the order of the seeds column." + (f" {note}" if note else "")
     )
     if paired:
-        lines += ["", *_paired_lines(paired)]
+        lines += ["", *_paired_lines(paired, measure)]
     return "\n".join(lines) + "\n"
 
 
-def _paired_lines(paired: Sequence[PairedRow]) -> list[str]:
-    def cell(c: PairCount) -> tuple[str, str]:
-        return f"{c.reference_better} : {c.other_better}", _num(c.p_value, 3)
+def _paired_lines(paired: Sequence[PairedRow], measure: Measure) -> list[str]:
+    def p_text(c: PairCount) -> str:
+        return f"{c.p_value:.3g}" if math.isfinite(c.p_value) else "–"
 
+    pct = f"{100 * measure.fraction:g} %"
     reference = paired[0].reference
     lines = [
         f"| layout | {reference} against | seed pairs | faster (ref : other) | sign p "
@@ -277,17 +291,23 @@ def _paired_lines(paired: Sequence[PairedRow]) -> list[str]:
         "|---|---|--:|--:|--:|--:|--:|",
     ]
     for r in paired:
-        fast, steady = cell(r.faster), cell(r.steadier)
+        fast, steady = r.faster, r.steadier
+        steady_text = f"{steady.reference_better} : {steady.other_better}"
+        if steady.pairs != fast.pairs:
+            steady_text += f" (of {steady.pairs})"
         lines.append(
-            f"| {r.layout} | {r.algo} | {r.faster.pairs} | {fast[0]} | {fast[1]} "
-            f"| {steady[0]} | {steady[1]} |"
+            f"| {r.layout} | {r.algo} | {fast.pairs} "
+            f"| {fast.reference_better} : {fast.other_better} | {p_text(fast)} "
+            f"| {steady_text} | {p_text(steady)} |"
         )
     lines += [
         "",
-        f"Runs paired by seed: in how many pairs {reference} is faster (fewer steps to the "
-        "fraction of its gain; a run that never gets there is the slower) or steadier (lower "
-        "late sd) than the other algorithm, and the other way round; ties count for neither. "
-        "Sign p: exact two-sided sign test over the untied pairs.",
+        f"Runs paired by seed: in how many pairs {reference} is faster (fewer steps to {pct} "
+        "of its own gain; a run that ends no better than it started, – above, is the slower, "
+        "and two such runs tie) or steadier (lower late sd; pairs where a run has none are "
+        "left out) than the other algorithm, and the other way round; ties count for "
+        "neither. Sign p: exact two-sided sign test over the untied pairs, not corrected for "
+        "multiple comparisons; with n untied pairs it is at least 2/2ⁿ (0.0625 for 5).",
     ]
     return lines
 

@@ -220,4 +220,4 @@ def sign_test_p(wins: int, losses: int) -> float:
     if n == 0:
         return math.nan
     tail = sum(math.comb(n, i) for i in range(min(wins, losses) + 1))
-    return min(1.0, 2.0 * tail / 2.0**n)
+    return min(1.0, tail / 2 ** (n - 1))  # exact integer division: no overflow at large n

@@ -5,6 +5,7 @@ import math
 
 import pytest
 
+from agvmarl.errors import AgvmarlError
 from agvmarl.experiments import learning, plots
 from agvmarl.experiments.runs import find_runs, read_run
 
@@ -134,8 +135,8 @@ def test_runs_paired_by_seed_against_the_reference(tmp_path):
     assert math.isnan(vdn.steadier.p_value)
     assert learning.paired_table(rows, "qmix") == []  # no runs of the reference
     md = learning.learning_markdown(rows, paired=learning.paired_table(rows))
-    assert "| small | iql | 2 | 1 : 0 | 1.000 | 1 : 0 | 1.000 |" in md
-    assert "| small | vdn | 1 | 1 : 0 | 1.000 | 0 : 0 | – |" in md
+    assert "| small | iql | 2 | 1 : 0 | 1 | 1 : 0 | 1 |" in md
+    assert "| small | vdn | 1 | 1 : 0 | 1 | 0 : 0 | – |" in md
 
 
 def test_plot_writes_the_paired_counts_against_its_reference(tmp_path):
@@ -145,7 +146,38 @@ def test_plot_writes_the_paired_counts_against_its_reference(tmp_path):
     plots.plot_results(tmp_path, formats=("png",), reference="qmix-local")
     md = (tmp_path / "tables" / "learning.md").read_text()
     # 3 : 0 untied pairs: p = 2 / 2**3.
-    assert "| small | iql | 3 | 3 : 0 | 0.250 | 3 : 0 | 0.250 |" in md
+    assert "| small | iql | 3 | 3 : 0 | 0.25 | 3 : 0 | 0.25 |" in md
     plots.plot_results(tmp_path, formats=("png",), reference="iql")
     md = (tmp_path / "tables" / "learning.md").read_text()
     assert "| layout | iql against |" in md and "| small | qmix-local | 3 | 0 : 3 |" in md
+
+
+def test_pairs_without_a_late_sd_drop_out_and_runs_without_a_gain_tie(tmp_path):
+    make(tmp_path, "qmix-local", 0, FAST, algo="qmix-local")
+    make(tmp_path, "iql", 0, RISING)  # the reference faster and steadier
+    # Two evaluations (steps 0, 10): one late evaluation, no late sd; both reach 90 % of
+    # their gain (0 -> 5) at step 10: a speed tie.
+    make(tmp_path, "qmix-local", 3, [0, 10], algo="qmix-local")
+    make(tmp_path, "iql", 3, [0, 10])
+    make(tmp_path, "qmix-local", 4, [5] * 10, algo="qmix-local")  # no gain either side: a tie
+    make(tmp_path, "iql", 4, [5] * 10)
+    rows = learning.learning_table(find_runs(tmp_path))
+    (iql,) = learning.paired_table(rows)
+    assert (iql.faster.pairs, iql.faster.reference_better, iql.faster.other_better) == (3, 1, 0)
+    assert (iql.steadier.pairs, iql.steadier.reference_better) == (2, 1)
+    assert iql.steadier.other_better == 0
+    md = learning.learning_markdown(rows, paired=[iql])
+    assert "| small | iql | 3 | 1 : 0 | 1 | 1 : 0 (of 2) | 1 |" in md
+
+
+def test_two_runs_of_one_seed_are_not_two_pairs(tmp_path):
+    make(tmp_path, "qmix-local", 0, FAST, algo="qmix-local")
+    first = make(tmp_path, "iql", 0, RISING)
+    again = write_run(
+        tmp_path / "other/runs/small/iql/seed0",
+        {"algo": "iql", "layout": "small", "seed": 0},
+        [{"training_step": s, "deliveries": d} for s, d in zip(STEPS, RISING, strict=True)],
+    )
+    runs = [read_run(p) for p in (tmp_path / "runs/small/qmix-local/seed0", first, again)]
+    with pytest.raises(AgvmarlError, match="two runs of small/iql seed 0"):
+        learning.paired_table(learning.learning_table(runs))

@@ -130,3 +130,9 @@ def test_sign_test_by_hand():
     assert math.isnan(sign_test_p(0, 0))
     with pytest.raises(ValueError, match="wins and losses"):
         sign_test_p(-1, 2)
+
+
+def test_sign_test_stays_exact_for_many_pairs():
+    # 2**1200 overflows a float; the split 600 : 600 is as even as can be.
+    assert sign_test_p(600, 600) == 1.0
+    assert sign_test_p(1200, 0) == 0.0  # 2 / 2**1200 underflows to 0 as a float
