@@ -81,6 +81,17 @@ def _md_table_to_html(md: str) -> str:
     return "".join(out)
 
 
+def _display_name(root: Path) -> str:
+    """The results folder as the user knows it: relative to the working directory when it
+    is inside it (``docs/results``, not just ``results``), else its own name."""
+    resolved = root.resolve()
+    try:
+        relative = resolved.relative_to(Path.cwd().resolve())
+    except ValueError:
+        return resolved.name
+    return relative.as_posix() if relative.parts else resolved.name
+
+
 def _link(target: Path, page: Path) -> str:
     """``target`` as a relative link from the page ``page`` (which may live outside RESULTS)."""
     return Path(os.path.relpath(target.resolve(), page.resolve().parent)).as_posix()
@@ -127,7 +138,7 @@ def write_report(
     synthetic = any(r.synthetic for r in runs)
     states = _states(runs)
     unfinished = sum(n for s, n in states.items() if s != "finished")
-    title = f"agvmarl results: {root.resolve().name}"
+    title = f"agvmarl results: {_display_name(root)}"
     h: list[str] = [
         f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
         f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",

@@ -127,3 +127,14 @@ def test_reproduce_on_two_layouts_adds_the_transfer_table(tmp_path, monkeypatch,
     with (out / "tables" / "transfer.csv").open() as fh:
         assert sum(1 for _ in fh) == 1 + 4 * 2 + 2  # header, 4 runs x 2 layouts, planner x 2
     assert "Transfer to other layouts" in (out / "report.html").read_text()
+
+
+def test_the_report_title_names_the_folder_as_given(results_dir, tmp_path, monkeypatch):
+    root = tmp_path / "docs" / "results"
+    shutil.copytree(results_dir, root)
+    monkeypatch.chdir(tmp_path)
+    _, md_path = write_report(root)
+    assert md_path.read_text().startswith("# agvmarl results: docs/results\n")
+    monkeypatch.chdir(root)  # the folder itself, or one outside the working directory: its name
+    _, md_path = write_report(root)
+    assert md_path.read_text().startswith("# agvmarl results: results\n")
