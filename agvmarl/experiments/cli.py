@@ -114,6 +114,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=None, help="episode length (default: the run's)")
     p.add_argument("--device", default="cpu", help="torch device for learned policies")
     p.add_argument("--out", default="transfer.md", help="Markdown table (the CSV goes beside it)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the cells an interrupted call logged in OUT.partial.csv; play the rest",
+    )
     p.set_defaults(func=cmd_transfer)
 
     p = sub.add_parser("watch", help="replay one greedy episode as a GIF and/or an HTML page")
@@ -468,6 +473,7 @@ def cmd_transfer(args: argparse.Namespace) -> int:
         args.seed,
         args.steps,
         args.device,
+        args.resume,
     )
     return 0
 
@@ -481,11 +487,19 @@ def _write_transfer(
     seed: int | None = None,
     steps: int | None = None,
     device: str = "cpu",
+    resume: bool = False,
 ) -> None:
-    """Play every finished learner run under ``sources`` on ``layouts``; write the table."""
+    """Play every finished learner run under ``sources`` on ``layouts``; write the table.
+
+    Each cell goes to ``OUT.partial.csv`` as soon as it is played, so an interrupted call
+    loses at most the cell in progress and ``resume`` plays only the rest; the finished
+    table replaces ``OUT`` and ``OUT.csv`` (an earlier table stays until then).
+    """
     from agvmarl.experiments.transfer import (
+        append_transfer_csv,
         evaluate_transfer,
         learner_runs,
+        read_transfer_csv,
         transfer_markdown,
         write_transfer_csv,
     )
@@ -493,18 +507,42 @@ def _write_transfer(
     runs = learner_runs(sources)
     if not runs:
         raise AgvmarlError(f"no finished learner runs in {', '.join(map(str, sources))}")
+    partial = out.with_suffix(".partial.csv")
+    done = []
+    if resume:
+        if not partial.is_file():
+            raise AgvmarlError(f"--resume: {partial} is not there (nothing to resume)")
+        done = read_transfer_csv(partial)
+        print(f"resuming: {len(done)} cells kept from {partial}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        partial.unlink(missing_ok=True)
+    played = 0
 
     def show(cell: Any) -> None:
+        nonlocal played
+        append_transfer_csv(cell, partial)
+        played += 1
         print(
             f"{cell.algo} ({cell.trained_on or 'planner'}) on {cell.evaluated_on}: "
             f"{cell.metrics.get('deliveries', float('nan')):.1f} deliveries  [{cell.source}]"
         )
 
     first = HELD_OUT_SEED if seed is None else seed
-    cells = evaluate_transfer(runs, layouts, planners, episodes, first, steps, device, show)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        cells = evaluate_transfer(
+            runs, layouts, planners, episodes, first, steps, device, show, done
+        )
+    except KeyboardInterrupt:
+        print(
+            f"agvmarl: {len(done) + played} cells kept in {partial}; the same command with "
+            "--resume plays the rest",
+            file=sys.stderr,
+        )
+        raise
     out.write_text(transfer_markdown(cells))
     csv_path = write_transfer_csv(cells, out.with_suffix(".csv"))
+    partial.unlink(missing_ok=True)
     print(f"wrote {out}\nwrote {csv_path}")
 
 

@@ -8,6 +8,10 @@ training: they play the same episodes on each target as the reference.
 
 A run's value is the mean over its episodes; an (algorithm, training layout) group is
 summarised over its runs (seeds) with the 95 % Student-t interval.
+
+Cells are deterministic (same checkpoint, same episode seeds), so a table interrupted half
+way can be completed: the CSV gets each cell as it is played, and :func:`read_transfer_csv`
+gives them back to :func:`evaluate_transfer` (``done=``), which plays only the rest.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agvmarl.config import HELD_OUT_SEED
+from agvmarl.errors import AgvmarlError
 from agvmarl.experiments.runs import (
     METRIC_LABELS,
     Run,
@@ -27,6 +32,7 @@ from agvmarl.experiments.runs import (
     layout_name,
     layout_order,
     read_run,
+    warehouse_config,
 )
 from agvmarl.experiments.sources import Source, from_planner, from_run
 from agvmarl.experiments.stats import summarize
@@ -34,6 +40,8 @@ from agvmarl.policy import run_episodes
 from agvmarl.sim.layout import load_layout
 
 TRANSFER_METRICS = ("deliveries", "avg_path_length")
+# The CSV's first columns; the metrics (means over episodes) follow.
+CSV_KEYS = ("algo", "trained_on", "evaluated_on", "source", "episodes", "first_seed", "steps")
 
 
 @dataclass
@@ -46,6 +54,8 @@ class Cell:
     source: str  # the run directory, or the planner's label
     episodes: int
     metrics: dict[str, float]
+    first_seed: int = HELD_OUT_SEED  # episodes played: seeds first_seed … + episodes - 1
+    steps: int | None = None  # the episode length, if not the source's own
 
     @property
     def in_domain(self) -> bool:
@@ -74,19 +84,33 @@ def evaluate_transfer(
     steps: int | None = None,
     device: str = "cpu",
     progress: Callable[[Cell], None] | None = None,
+    done: Sequence[Cell] = (),
 ) -> list[Cell]:
     """Play each run (and each planner) on each layout of ``layouts``; one :class:`Cell`
-    per (source, layout). ``steps`` replaces the episode length (default: the run's)."""
+    per (source, layout). ``steps`` replaces the episode length (default: the run's).
+
+    ``done``: cells of an earlier, interrupted call with the same ``episodes``, ``seed`` and
+    ``steps`` (AgvmarlError otherwise); they are kept in place and not played again, and
+    ``progress`` is called for the new cells only.
+    """
     for ref in layouts:
         load_layout(ref)  # a bad layout fails before anything is played
+    kept: dict[tuple[str, str], Cell] = {}
+    for cell in done:
+        if (cell.episodes, cell.first_seed, cell.steps) != (episodes, seed, steps):
+            raise AgvmarlError(
+                f"the cells to resume were played with --episodes {cell.episodes}, --seed "
+                f"{cell.first_seed}, --steps {cell.steps}; this call asks for {episodes}, "
+                f"{seed}, {steps}"
+            )
+        kept[(cell.source, cell.evaluated_on)] = cell
     cells: list[Cell] = []
 
     def play(source: Source, algo: str, trained_on: str, name: str) -> None:
         config = source.with_steps(steps)
         results = run_episodes(source.policy, source.layout, episodes, seed, config)
-        cell = Cell(
-            algo, trained_on, layout_name(source.layout_ref), name, episodes, results.mean()
-        )
+        target = layout_name(source.layout_ref)
+        cell = Cell(algo, trained_on, target, name, episodes, results.mean(), seed, steps)
         cells.append(cell)
         if progress is not None:
             progress(cell)
@@ -94,14 +118,27 @@ def evaluate_transfer(
     reference_config = None
     for run in runs:
         run = run if isinstance(run, Run) else read_run(run)
+        name = str(run.path)
+        # The planners play in the first run's warehouse (same options, e.g. max_steps).
+        reference_config = reference_config or warehouse_config(run.config)
+        if all((name, layout_name(ref)) in kept for ref in layouts):
+            cells.extend(kept[(name, layout_name(ref))] for ref in layouts)
+            continue  # not even its checkpoint is loaded
         source = from_run(run.path, device)
-        reference_config = reference_config or source.config
         for ref in layouts:
-            play(source.on(ref), run.algo, run.layout, str(run.path))
-    for name in planners:
+            known = kept.get((name, layout_name(ref)))
+            if known is not None:
+                cells.append(known)
+            else:
+                play(source.on(ref), run.algo, run.layout, name)
+    for planner_name in planners:
         for ref in layouts:
-            planner = from_planner(name, ref, reference_config)
-            play(planner, f"planner:{name}", "", planner.label)
+            planner = from_planner(planner_name, ref, reference_config)
+            known = kept.get((planner.label, layout_name(ref)))
+            if known is not None:
+                cells.append(known)
+            else:
+                play(planner, f"planner:{planner_name}", "", planner.label)
     return cells
 
 
@@ -161,17 +198,74 @@ def transfer_markdown(cells: Sequence[Cell], metrics: Sequence[str] = TRANSFER_M
     return "\n".join(out) + "\n"
 
 
+def _row(cell: Cell, keys: Sequence[str]) -> list[object]:
+    values = [cell.metrics.get(k, math.nan) for k in keys]
+    steps = "" if cell.steps is None else cell.steps
+    head = [cell.algo, cell.trained_on, cell.evaluated_on, cell.source, cell.episodes]
+    return [*head, cell.first_seed, steps] + ["" if not math.isfinite(v) else v for v in values]
+
+
 def write_transfer_csv(cells: Sequence[Cell], path: str | Path) -> Path:
     """Every (source, target) cell as a CSV row, all metrics (means over episodes)."""
     path = Path(path)
     keys = list(dict.fromkeys(k for c in cells for k in c.metrics))
     with path.open("w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["algo", "trained_on", "evaluated_on", "source", "episodes", *keys])
-        for c in cells:
-            values = [c.metrics.get(k, math.nan) for k in keys]
-            writer.writerow(
-                [c.algo, c.trained_on, c.evaluated_on, c.source, c.episodes]
-                + ["" if not math.isfinite(v) else v for v in values]
-            )
+        writer.writerow([*CSV_KEYS, *keys])
+        writer.writerows(_row(c, keys) for c in cells)
     return path
+
+
+def append_transfer_csv(cell: Cell, path: str | Path) -> None:
+    """Add one cell to the CSV at ``path`` (made, with its header, if missing or empty), so
+    that an interrupted table keeps every cell played so far."""
+    path = Path(path)
+    keys: list[str] = list(cell.metrics)
+    fresh = not path.is_file() or path.stat().st_size == 0
+    if not fresh:
+        with path.open(newline="") as fh:
+            header = next(csv.reader(fh), [])
+        keys = header[len(CSV_KEYS) :]
+    with path.open("a", newline="") as fh:
+        writer = csv.writer(fh)
+        if fresh:
+            writer.writerow([*CSV_KEYS, *keys])
+        writer.writerow(_row(cell, keys))
+
+
+def read_transfer_csv(path: str | Path) -> list[Cell]:
+    """The cells of a CSV written by :func:`write_transfer_csv` or
+    :func:`append_transfer_csv`; AgvmarlError naming the file (and line) if it is not one."""
+    path = Path(path)
+    with path.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows or tuple(rows[0][: len(CSV_KEYS)]) != CSV_KEYS:
+        raise AgvmarlError(
+            f"{path}: not a transfer table (its header must start with {', '.join(CSV_KEYS)})"
+        )
+    keys = rows[0][len(CSV_KEYS) :]
+    cells = []
+    for line, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        if len(row) != len(rows[0]):  # e.g. the last line cut short by a crash
+            raise AgvmarlError(
+                f"{path}, line {line}: {len(row)} fields, the header has {len(rows[0])}"
+            )
+        algo, trained_on, evaluated_on, source, episodes, first_seed, steps = row[:7]
+        try:
+            metrics = {k: float(v) if v else math.nan for k, v in zip(keys, row[7:], strict=True)}
+            cell = Cell(
+                algo,
+                trained_on,
+                evaluated_on,
+                source,
+                int(episodes),
+                metrics,
+                int(first_seed),
+                int(steps) if steps else None,
+            )
+        except ValueError as exc:
+            raise AgvmarlError(f"{path}, line {line}: {exc}") from None
+        cells.append(cell)
+    return cells

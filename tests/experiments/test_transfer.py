@@ -7,6 +7,7 @@ from tiny import TINY as LEARNER_TINY
 
 from agvmarl.cli import main
 from agvmarl.config import HELD_OUT_SEED
+from agvmarl.errors import AgvmarlError
 from agvmarl.experiments import transfer
 from agvmarl.experiments.sources import from_run
 from agvmarl.learn.api import train
@@ -100,3 +101,84 @@ def test_layout_show_and_generate(tmp_path, capsys):
     capsys.readouterr()
     assert main(["layout", "generate", "--block-height", "3", "--block-width", "3"]) == 2
     assert "enclose their inner storage cells" in capsys.readouterr().err
+
+
+def test_cells_round_trip_through_the_csv_and_resume_where_they_stopped(results, tmp_path):
+    root, other = results
+    runs = transfer.learner_runs([root])
+    args = (runs, ["small", str(other)], ["greedy"])
+    full = transfer.evaluate_transfer(*args, episodes=1, steps=20)
+    path = transfer.write_transfer_csv(full, tmp_path / "t.csv")
+    back = transfer.read_transfer_csv(path)
+    assert [(c.source, c.evaluated_on, c.first_seed, c.steps) for c in back] == [
+        (c.source, c.evaluated_on, HELD_OUT_SEED, 20) for c in full
+    ]
+    for a, b in zip(back, full, strict=True):
+        assert a.metrics == pytest.approx(b.metrics, nan_ok=True)
+    # Three cells logged one by one before an interruption: only the other three are played.
+    partial = tmp_path / "p.csv"
+    for cell in full[:3]:
+        transfer.append_transfer_csv(cell, partial)
+    played = []
+    resumed = transfer.evaluate_transfer(
+        *args,
+        episodes=1,
+        steps=20,
+        progress=played.append,
+        done=transfer.read_transfer_csv(partial),
+    )
+    assert [(c.source, c.evaluated_on) for c in played] == [
+        (c.source, c.evaluated_on) for c in full[3:]
+    ]
+    assert [c.metrics["deliveries"] for c in resumed] == [c.metrics["deliveries"] for c in full]
+    with pytest.raises(AgvmarlError, match="played with --episodes 1"):
+        transfer.evaluate_transfer(*args, episodes=2, steps=20, done=back)
+
+
+def test_a_damaged_transfer_csv_is_named(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("algo,layout\nqmix,small\n")
+    with pytest.raises(AgvmarlError, match="bad.csv: not a transfer table"):
+        transfer.read_transfer_csv(bad)
+    head = ",".join(transfer.CSV_KEYS) + ",deliveries\n"
+    bad.write_text(head + "qmix,small,small,r,1,5,,3.0\nqmix,small,large,r,1,5\n")
+    with pytest.raises(AgvmarlError, match="bad.csv, line 3: 6 fields"):
+        transfer.read_transfer_csv(bad)
+    bad.write_text(head + "qmix,small,small,r,one,5,,3.0\n")
+    with pytest.raises(AgvmarlError, match="line 2"):
+        transfer.read_transfer_csv(bad)
+
+
+def test_an_interrupted_transfer_keeps_its_cells_and_resumes(
+    results, tmp_path, capsys, monkeypatch
+):
+    root, other = results
+    out = tmp_path / "transfer.md"
+    argv = ["transfer", str(root), "--layouts", f"small,{other}", "--episodes", "1"]
+    argv += ["--steps", "10", "--planner", "greedy", "--out", str(out)]
+    out.write_text("an earlier table\n")
+    real, calls = transfer.run_episodes, []
+
+    def interrupted(*a, **k):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(transfer, "run_episodes", interrupted)
+    assert main(argv) == 130
+    err = capsys.readouterr().err
+    partial = tmp_path / "transfer.partial.csv"
+    assert f"2 cells kept in {partial}" in err and "--resume" in err
+    assert len(transfer.read_transfer_csv(partial)) == 2
+    assert out.read_text() == "an earlier table\n"  # replaced only by a finished table
+    monkeypatch.setattr(transfer, "run_episodes", real)
+    assert main([*argv, "--resume"]) == 0
+    text = capsys.readouterr().out
+    assert "resuming: 2 cells kept" in text and text.count(" deliveries  [") == 4
+    assert not partial.exists() and len(transfer.read_transfer_csv(out.with_suffix(".csv"))) == 6
+    resumed_md = out.read_text()
+    assert main(argv) == 0  # the same table played in one go
+    assert out.read_text() == resumed_md
+    assert main([*argv, "--resume"]) == 2
+    assert "nothing to resume" in capsys.readouterr().err
