@@ -382,11 +382,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         status = status or 1
     if len(layouts) > 1:  # beyond the paper: every trained run on every layout of the grid
         try:
+            table = out / "tables" / "transfer.md"
             _write_transfer(
                 [out / "runs"],
                 layouts,
                 [a.split(":", 1)[1] for a in algos if a.startswith("planner:")],
-                out / "tables" / "transfer.md",
+                table,
+                resume=table.with_suffix(".partial.csv").is_file(),  # as the sweep resumes
+                rerun="reproduce again",
             )
         except AgvmarlError as exc:
             print(f"agvmarl: warning: no transfer table: {exc}", file=sys.stderr)
@@ -488,6 +491,7 @@ def _write_transfer(
     steps: int | None = None,
     device: str = "cpu",
     resume: bool = False,
+    rerun: str = "the same command with --resume",
 ) -> None:
     """Play every finished learner run under ``sources`` on ``layouts``; write the table.
 
@@ -535,8 +539,7 @@ def _write_transfer(
         )
     except KeyboardInterrupt:
         print(
-            f"agvmarl: {len(done) + played} cells kept in {partial}; the same command with "
-            "--resume plays the rest",
+            f"agvmarl: {len(done) + played} cells kept in {partial}; {rerun} plays the rest",
             file=sys.stderr,
         )
         raise

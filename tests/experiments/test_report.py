@@ -138,3 +138,31 @@ def test_the_report_title_names_the_folder_as_given(results_dir, tmp_path, monke
     monkeypatch.chdir(root)  # the folder itself, or one outside the working directory: its name
     _, md_path = write_report(root)
     assert md_path.read_text().startswith("# agvmarl results: results\n")
+
+
+def test_reproduce_interrupted_in_its_transfer_table_resumes_it(tmp_path, monkeypatch, capsys):
+    from agvmarl.experiments import cli as experiments_cli
+    from agvmarl.experiments import transfer
+
+    grid = (["qmix-local", "iql", "planner:greedy"], ["small", "large"], [0], "paper")
+    monkeypatch.setattr(experiments_cli, "paper_grid", lambda *a, **k: grid)
+    real, calls = transfer.run_episodes, []
+
+    def interrupted(*a, **k):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(transfer, "run_episodes", interrupted)
+    out = tmp_path / "paper"
+    argv = ["reproduce", "--synthetic", "--out", str(out), "--set", "env.max_steps=30"]
+    assert main(argv) == 130
+    err = capsys.readouterr().err
+    assert "2 cells kept in" in err and "reproduce again plays the rest" in err
+    monkeypatch.setattr(transfer, "run_episodes", real)
+    assert main(argv) == 0
+    assert "resuming: 2 cells kept" in capsys.readouterr().out
+    with (out / "tables" / "transfer.csv").open() as fh:
+        assert sum(1 for _ in fh) == 1 + 4 * 2 + 2
+    assert not (out / "tables" / "transfer.partial.csv").exists()
