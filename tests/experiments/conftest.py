@@ -50,3 +50,19 @@ def results_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         total_steps=500,
         eval_every=50,
     )
+
+
+def interrupt_transfer_at(monkeypatch: pytest.MonkeyPatch, call: int) -> None:
+    """Make transfer's ``call``-th episode batch raise KeyboardInterrupt (a Ctrl-C there);
+    ``monkeypatch.undo()`` or a new setattr puts the real one back."""
+    from agvmarl.experiments import transfer
+
+    real, calls = transfer.run_episodes, []
+
+    def interrupted(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == call:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(transfer, "run_episodes", interrupted)

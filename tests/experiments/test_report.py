@@ -3,6 +3,8 @@ import shutil
 from agvmarl.cli import main
 from agvmarl.experiments.report import software_versions, write_report
 
+from .conftest import interrupt_transfer_at
+
 
 def test_report_has_figures_tables_configs_and_versions(results_dir, tmp_path):
     root = tmp_path / "res"
@@ -146,15 +148,8 @@ def test_reproduce_interrupted_in_its_transfer_table_resumes_it(tmp_path, monkey
 
     grid = (["qmix-local", "iql", "planner:greedy"], ["small", "large"], [0], "paper")
     monkeypatch.setattr(experiments_cli, "paper_grid", lambda *a, **k: grid)
-    real, calls = transfer.run_episodes, []
-
-    def interrupted(*a, **k):
-        calls.append(1)
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(transfer, "run_episodes", interrupted)
+    real = transfer.run_episodes
+    interrupt_transfer_at(monkeypatch, 3)
     out = tmp_path / "paper"
     argv = ["reproduce", "--synthetic", "--out", str(out), "--set", "env.max_steps=30"]
     assert main(argv) == 130

@@ -15,6 +15,8 @@ from agvmarl.policy import run_episodes
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.layout import generate_layout
 
+from .conftest import interrupt_transfer_at
+
 TINY = {**LEARNER_TINY, "total_steps": 4}
 
 
@@ -157,15 +159,8 @@ def test_an_interrupted_transfer_keeps_its_cells_and_resumes(
     argv = ["transfer", str(root), "--layouts", f"small,{other}", "--episodes", "1"]
     argv += ["--steps", "10", "--planner", "greedy", "--out", str(out)]
     out.write_text("an earlier table\n")
-    real, calls = transfer.run_episodes, []
-
-    def interrupted(*a, **k):
-        calls.append(1)
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(transfer, "run_episodes", interrupted)
+    real = transfer.run_episodes
+    interrupt_transfer_at(monkeypatch, 3)
     assert main(argv) == 130
     err = capsys.readouterr().err
     partial = tmp_path / "transfer.partial.csv"
