@@ -47,13 +47,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser(
         "reproduce",
-        help="the paper's experiments: sweep, curves, heat maps, a replay and the report",
+        help="the paper's experiments: sweep, curves, heat maps, a replay, transfer, report",
     )
     _grid_args(p)
     p.add_argument(
         "--quick",
         action="store_true",
-        help="small layout, 2 seeds, preset quick: minutes instead of days",
+        help="small layout, 2 seeds, preset quick: minutes instead of hours",
     )
     p.add_argument(
         "--out", default=None, help="results directory (default results/paper or results/quick)"
@@ -95,7 +95,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Every learner run under SOURCE (run directories or results folders, "
         "with checkpoints) plays the same seeded greedy episodes on every --layouts target, "
         "its own included; planners play them as the reference. Writes a Markdown table "
-        "(mean ± 95 %% CI over seeds) and a CSV of every cell.",
+        "(mean ± 95 % CI over seeds) and a CSV of every cell.",
     )
     p.add_argument("sources", nargs="+", metavar="SOURCE", help="run directories or results")
     p.add_argument(
