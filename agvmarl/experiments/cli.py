@@ -117,7 +117,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--resume",
         action="store_true",
-        help="keep the cells an interrupted call logged in OUT.partial.csv; play the rest",
+        help="keep the cells an interrupted call logged (transfer.partial.csv beside --out, "
+        "named after it); play only the rest",
     )
     p.set_defaults(func=cmd_transfer)
 
@@ -495,7 +496,7 @@ def _write_transfer(
 ) -> None:
     """Play every finished learner run under ``sources`` on ``layouts``; write the table.
 
-    Each cell goes to ``OUT.partial.csv`` as soon as it is played, so an interrupted call
+    Each cell goes to ``<OUT stem>.partial.csv`` as soon as it is played, so an interrupted call
     loses at most the cell in progress and ``resume`` plays only the rest; the finished
     table replaces ``OUT`` and ``OUT.csv`` (an earlier table stays until then).
     """

@@ -115,6 +115,13 @@ def evaluate_transfer(
         if progress is not None:
             progress(cell)
 
+    def keep(name: str, ref: str) -> bool:
+        """Put the kept cell of ``name`` on ``ref`` in its place; False if there is none."""
+        known = kept.get((name, layout_name(ref)))
+        if known is not None:
+            cells.append(known)
+        return known is not None
+
     reference_config = None
     for run in runs:
         run = run if isinstance(run, Run) else read_run(run)
@@ -122,22 +129,17 @@ def evaluate_transfer(
         # The planners play in the first run's warehouse (same options, e.g. max_steps).
         reference_config = reference_config or warehouse_config(run.config)
         if all((name, layout_name(ref)) in kept for ref in layouts):
-            cells.extend(kept[(name, layout_name(ref))] for ref in layouts)
+            for ref in layouts:
+                keep(name, ref)
             continue  # not even its checkpoint is loaded
         source = from_run(run.path, device)
         for ref in layouts:
-            known = kept.get((name, layout_name(ref)))
-            if known is not None:
-                cells.append(known)
-            else:
+            if not keep(name, ref):
                 play(source.on(ref), run.algo, run.layout, name)
     for planner_name in planners:
         for ref in layouts:
             planner = from_planner(planner_name, ref, reference_config)
-            known = kept.get((planner.label, layout_name(ref)))
-            if known is not None:
-                cells.append(known)
-            else:
+            if not keep(planner.label, ref):
                 play(planner, f"planner:{planner_name}", "", planner.label)
     return cells
 
@@ -252,9 +254,12 @@ def read_transfer_csv(path: str | Path) -> list[Cell]:
             raise AgvmarlError(
                 f"{path}, line {line}: {len(row)} fields, the header has {len(rows[0])}"
             )
-        algo, trained_on, evaluated_on, source, episodes, first_seed, steps = row[:7]
+        algo, trained_on, evaluated_on, source, episodes, first_seed, steps = row[: len(CSV_KEYS)]
         try:
-            metrics = {k: float(v) if v else math.nan for k, v in zip(keys, row[7:], strict=True)}
+            metrics = {
+                k: float(v) if v else math.nan
+                for k, v in zip(keys, row[len(CSV_KEYS) :], strict=True)
+            }
             cell = Cell(
                 algo,
                 trained_on,
