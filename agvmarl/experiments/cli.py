@@ -254,6 +254,7 @@ def _run_grid(
     dry_run: bool = False,
 ) -> int:
     from agvmarl.experiments import sweep
+    from agvmarl.experiments.signals import sigterm_as_interrupt
 
     _check_backend_args(args)
     run_fn = sweep.run_one
@@ -278,10 +279,8 @@ def _run_grid(
             print(f"{'resume' if spec.resume else 'run   '} {spec.name} -> {spec.run_dir}")
         print(f"{len(todo)} to run, {len(skipped)} finished")
         return 0
-    if not args.synthetic:
-        sweep.require_backends(specs)
     sweep.write_manifest(out, algos, layouts, seeds, preset, args.overrides, args.synthetic)
-    with sweep.sigterm_as_interrupt():
+    with sigterm_as_interrupt():
         report = sweep.run_sweep(
             specs,
             run_fn,
@@ -314,16 +313,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return _run_grid(Path(args.out), algos, layouts, seeds, args.preset, args, args.dry_run)
 
 
-def paper_grid(
-    quick: bool, planners: bool = True, synthetic: bool = False
-) -> tuple[list[str], list[str], list[int], str]:
+def paper_grid(quick: bool, planners: bool = True) -> tuple[list[str], list[str], list[int], str]:
     """``(algos, layouts, seeds, preset)`` of ``agvmarl reproduce`` (``--quick``: minutes)."""
-    from agvmarl.experiments.sweep import LEARNER_ALGOS, PAPER_PLANNERS, available_planners
+    from agvmarl.experiments.sweep import PAPER_LEARNERS, PAPER_PLANNERS
 
-    algos = list(LEARNER_ALGOS)
+    algos = list(PAPER_LEARNERS)
     if planners:
-        offered = PAPER_PLANNERS if synthetic else available_planners()
-        algos += [f"planner:{n}" for n in PAPER_PLANNERS if n in offered]
+        algos += [f"planner:{n}" for n in PAPER_PLANNERS]
     if quick:
         return algos, ["small"], [0, 1], "quick"
     return algos, ["small", "large"], [0, 1, 2, 3, 4], "paper"
@@ -344,7 +340,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from agvmarl.experiments.report import write_report
     from agvmarl.experiments.sweep import algo_dirname
 
-    algos, layouts, seeds, grid = paper_grid(args.quick, not args.no_planners, args.synthetic)
+    algos, layouts, seeds, grid = paper_grid(args.quick, not args.no_planners)
     preset: str | None = grid
     out = Path(args.out or ("results/quick" if args.quick else "results/paper"))
     print(

@@ -11,14 +11,10 @@ either way.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import importlib.util
 import os
-import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -31,11 +27,19 @@ import yaml
 
 from agvmarl.config import MAX_RUN_SEED, load_yaml_mapping, parse_override
 from agvmarl.errors import AgvmarlError, ConfigError
+from agvmarl.experiments import signals
 from agvmarl.experiments.runs import layout_name, read_status
+from agvmarl.learn.cli import train_argv
+from agvmarl.learn.config import KNOWN_KEYS, preset_names, resolve_config
+from agvmarl.learn.envs import env_factory
+from agvmarl.planners import PLANNERS
+from agvmarl.planners.cli import baseline_argv
+from agvmarl.sim.config import warehouse_config_from_overrides
 from agvmarl.sim.layout import load_layout
 
-LEARNER_ALGOS = ("qmix-local", "qmix", "vdn", "iql")
-PAPER_PLANNERS = ("greedy", "whca", "pibt")
+# The paper's grid (`agvmarl reproduce`): its four learners, and every planner.
+PAPER_LEARNERS = ("qmix-local", "qmix", "vdn", "iql")
+PAPER_PLANNERS = tuple(PLANNERS)
 BACKENDS = ("local", "ray")
 
 
@@ -117,72 +121,20 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def _subcommand(name: str) -> argparse.ArgumentParser | None:
-    """The parser of ``agvmarl NAME`` if some layer registers it, else None."""
-    from agvmarl.cli import build_parser
-
-    try:
-        parser = build_parser()
-    except Exception:  # a broken layer must not break the sweep's own messages
-        return None
-    for action in parser._subparsers._group_actions if parser._subparsers else []:
-        choices = getattr(action, "choices", None) or {}
-        if name in choices:
-            return choices[name]
-    return None
-
-
-def _options(parser: argparse.ArgumentParser | None) -> dict[str, argparse.Action]:
-    return {} if parser is None else dict(parser._option_string_actions)
-
-
 def learner_algos() -> tuple[str, ...]:
-    """The algorithms ``agvmarl train --algo`` accepts, or the paper's four by default."""
-    action = _options(_subcommand("train")).get("--algo")
-    if action is not None and action.choices:
-        return tuple(action.choices)
-    try:  # the learners name their algorithms by preset files
-        from agvmarl.learn.config import preset_names
-
-        algos = tuple(preset_names()[0])
-    except Exception:  # absent or half-built learners: the paper's four
-        return LEARNER_ALGOS
-    return algos or LEARNER_ALGOS
+    """The algorithms ``agvmarl train --algo`` accepts: the learners' algorithm presets."""
+    return tuple(preset_names()[0])
 
 
-def available_planners() -> tuple[str, ...]:
-    """Planner names offered by ``agvmarl.planners``; empty when it is absent."""
-    if importlib.util.find_spec("agvmarl.planners") is None:
-        return ()
-    action = _options(_subcommand("baseline")).get("--planner")
-    if action is not None and action.choices:
-        return tuple(action.choices)
-    try:
-        module = importlib.import_module("agvmarl.planners")
-    except ImportError:
-        return ()
-    for attr in ("PLANNERS", "PLANNER_NAMES", "NAMES"):
-        names = getattr(module, attr, None)
-        if names:
-            return tuple(names)
-    func = getattr(module, "available_planners", None)
-    return tuple(func()) if callable(func) else PAPER_PLANNERS
-
-
-def learner_presets() -> tuple[str, ...] | None:
-    """Run presets the learners ship (``quick``, ``paper``…), or None when unknown."""
-    try:
-        from agvmarl.learn.config import preset_names
-
-        return tuple(preset_names()[1])
-    except Exception:  # absent or half-built learners: cannot tell
-        return None
+def learner_presets() -> tuple[str, ...]:
+    """The run presets the learners ship (``quick``, ``paper``…)."""
+    return tuple(preset_names()[1])
 
 
 def check_preset(preset: str | None) -> None:
     """ConfigError for a run preset the learners do not have (before any run starts)."""
     known = learner_presets()
-    if preset is not None and known is not None and preset not in known:
+    if preset is not None and preset not in known:
         raise ConfigError(
             f"unknown preset {preset!r}; the learners offer: {', '.join(known) or 'none'}"
         )
@@ -191,16 +143,11 @@ def check_preset(preset: str | None) -> None:
 def check_algos(algos: Sequence[str]) -> None:
     """ConfigError for an algorithm or planner name nobody provides."""
     known = learner_algos()
-    planners: tuple[str, ...] | None = None
     for algo in algos:
         if algo.startswith("planner:"):
-            if planners is None:
-                planners = available_planners()
             name = algo.split(":", 1)[1]
-            if not planners:
-                raise ConfigError(f"{algo}: planners (agvmarl.planners) are not available")
-            if name not in planners:
-                raise ConfigError(f"unknown planner {name!r}; known: {', '.join(planners)}")
+            if name not in PLANNERS:
+                raise ConfigError(f"unknown planner {name!r}; known: {', '.join(PLANNERS)}")
         elif algo not in known:
             raise ConfigError(f"unknown algo {algo!r}; known: {', '.join(known)} or planner:NAME")
 
@@ -215,32 +162,23 @@ def check_overrides(
     """
     pairs = [parse_override(text) for text in overrides]
     learner_algos_here = [a for a in algos if not a.startswith("planner:")]
-    if learner_algos_here and importlib.util.find_spec("agvmarl.learn") is not None:
-        from agvmarl.learn.config import resolve_config
-        from agvmarl.learn.envs import env_factory
-
-        for algo in learner_algos_here:
-            try:
-                cfg = resolve_config(algo=algo, preset=preset, overrides=dict(pairs))
-                for layout in layouts:  # env.* options are checked by the warehouse
-                    env_factory(layout, cfg.env)
-            except ConfigError as exc:
-                raise ConfigError(f"--set for {algo}: {exc}") from None
+    for algo in learner_algos_here:
+        try:
+            cfg = resolve_config(algo=algo, preset=preset, overrides=dict(pairs))
+            for layout in layouts:  # env.* options are checked by the warehouse
+                env_factory(layout, cfg.env)
+        except ConfigError as exc:
+            raise ConfigError(f"--set for {algo}: {exc}") from None
     if not learner_algos_here:
         # Planner-only grid: learner keys are kept for learners added to this folder later
         # (the manifest wants the same --set each time); anything else would be dropped.
-        learner_keys: tuple[str, ...] = ()
-        if importlib.util.find_spec("agvmarl.learn") is not None:
-            from agvmarl.learn.config import KNOWN_KEYS as learner_keys
         for text, (key, _) in zip(overrides, pairs, strict=True):
-            if not key.startswith("env.") and key.split(".")[0] not in learner_keys:
+            if not key.startswith("env.") and key.split(".")[0] not in KNOWN_KEYS:
                 raise ConfigError(
                     f"--set {text.strip()}: no run of this grid uses it (planners take only "
                     "env.KEY=VALUE, e.g. --set env.max_steps=200)"
                 )
     if any(a.startswith("planner:") for a in algos):
-        from agvmarl.sim.config import warehouse_config_from_overrides
-
         try:  # planners take the env.* keys only (see _overrides_for)
             warehouse_config_from_overrides(t for t in overrides if t.strip().startswith("env."))
         except ConfigError as exc:
@@ -315,69 +253,32 @@ def plan(specs: Sequence[RunSpec]) -> tuple[list[RunSpec], list[RunSpec]]:
 
 # ---------------------------------------------------------------------------- one run
 def _command_argv(spec: RunSpec) -> list[str]:
-    """``agvmarl train …`` (or ``baseline …``) arguments for ``spec``.
-
-    The options are taken from the command's own parser, so this follows whatever the
-    learners and planners offer: a value goes to its own flag (``--algo``, ``--layout``,
-    ``--seed``, ``--preset``) when the command has it, otherwise through ``--set key=value``.
-    """
-    command = "baseline" if spec.is_planner else "train"
-    parser = _subcommand(command)
-    if parser is None:
-        package = "agvmarl.planners" if spec.is_planner else "agvmarl.learn"
-        raise AgvmarlError(
-            f"`agvmarl {command}` is not available: {package} does not "
-            "register it in agvmarl/cli.py COMMAND_MODULES"
+    """``agvmarl train …`` (or ``baseline …``) arguments for ``spec``, built by the layer
+    that owns the command. No progress bar: it would only garble the log file."""
+    if not spec.is_planner:
+        return train_argv(
+            spec.algo,
+            spec.layout,
+            spec.seed,
+            spec.run_dir,
+            spec.preset or None,
+            spec.overrides,
+            resume=spec.resume,
+            progress=False,
         )
-    options = _options(parser)
-    argv = [command]
-
-    def put(key: str, value: Any, flags: Sequence[str]) -> None:
-        for flag in flags:
-            action = options.get(flag)
-            if action is None:
-                continue
-            if action.choices and value not in action.choices:
-                raise ConfigError(
-                    f"agvmarl {command} {flag}: {value!r} is not one of "
-                    f"{', '.join(map(str, action.choices))}"
-                )
-            argv.extend([flag, str(value)])
-            return
-        if "--set" not in options:
-            raise AgvmarlError(
-                f"agvmarl {command} has no option for {key} (no {flags[0]}, no --set)"
-            )
-        argv.extend(["--set", f"{key}={value}"])
-
-    if spec.is_planner:
-        put("planner", spec.algo.split(":", 1)[1], ["--planner"])
-    else:
-        put("algo", spec.algo, ["--algo"])
-    put("layout", spec.layout, ["--layout"])
-    put("seed", spec.seed, ["--seed"])
-    if spec.preset and not spec.is_planner:  # run presets are the learners' (budgets)
-        put("preset", spec.preset, ["--preset"])
-    for text in _overrides_for(spec):
-        if "--set" not in options:
-            raise AgvmarlError(f"agvmarl {command} has no --set for {text!r}")
-        argv.extend(["--set", text])
-    out_flag = next((f for f in ("--out", "--run-dir", "--output") if f in options), None)
-    if out_flag is None:
-        raise AgvmarlError(f"agvmarl {command} has no --out option")
-    argv.extend([out_flag, spec.run_dir])
-    if "--no-progress" in options:  # a progress bar only garbles the log file
-        argv.append("--no-progress")
-    if spec.resume:
-        if "--resume" in options:
-            argv.append("--resume")
-        else:
-            print(
-                f"agvmarl: warning: {spec.name}: `agvmarl {command}` has no --resume; "
-                "running it again",
-                file=sys.stderr,
-            )
-    return argv
+    if spec.resume:  # planners have no checkpoints: `baseline` rewrites the run directory
+        print(
+            f"agvmarl: warning: {spec.name}: `agvmarl baseline` has no --resume; running it again",
+            file=sys.stderr,
+        )
+    # Run presets are the learners' (budgets): a planner run has none.
+    return baseline_argv(
+        spec.algo.split(":", 1)[1],
+        spec.layout,
+        spec.seed,
+        spec.run_dir,
+        overrides=_overrides_for(spec),
+    )
 
 
 def _overrides_for(spec: RunSpec) -> list[str]:
@@ -417,25 +318,6 @@ def _run_lock(run_dir: Path) -> Iterator[int]:
         yield fh.fileno()
 
 
-def require_backends(specs: Sequence[RunSpec]) -> None:
-    """Fail early, with one line, when the learners or planners a grid needs are absent."""
-    if any(not s.is_planner for s in specs) and importlib.util.find_spec("agvmarl.learn") is None:
-        raise AgvmarlError(
-            "training needs the learners (agvmarl.learn), which are not in this "
-            "checkout; try `--synthetic` to test the pipeline"
-        )
-    if any(s.is_planner for s in specs) and importlib.util.find_spec("agvmarl.planners") is None:
-        raise AgvmarlError("planner:NAME runs need agvmarl.planners, which is not in this checkout")
-    for command, needed in (
-        ("train", any(not s.is_planner for s in specs)),
-        ("baseline", any(s.is_planner for s in specs)),
-    ):
-        if needed and _subcommand(command) is None:
-            raise AgvmarlError(
-                f"`agvmarl {command}` is not registered (agvmarl/cli.py COMMAND_MODULES)"
-            )
-
-
 # What run_one returns for a run another sweep finished after this one planned it.
 SKIPPED = "skipped"
 
@@ -469,22 +351,6 @@ def _move_aside(run_dir: Path) -> Path:
     return aside
 
 
-def _default_signals() -> None:
-    """In the run's process, between fork and exec: SIGINT and SIGTERM back to defaults.
-
-    An ignored signal stays ignored across exec (pool workers ignore SIGINT, and so does a
-    job a shell script starts with ``&``), and Python then installs no Ctrl-C handler: the
-    run would miss the sweep's stop request until the trainer's own handler is up, and a
-    planner would miss it for good. Handlers, unlike SIG_IGN, are reset by exec anyway.
-    The signal mask is inherited too, and a Ray worker blocks SIGINT: unblock both.
-    Only plain signal calls here: this runs in a fork of a process that may have threads.
-    """
-    sigs = (signal.SIGINT, signal.SIGTERM)
-    for sig in sigs:
-        signal.signal(sig, signal.SIG_DFL)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, sigs)
-
-
 def run_one(spec: RunSpec) -> str:
     """Train (or evaluate a planner for) one run; returns its final ``status.json`` state.
 
@@ -492,7 +358,7 @@ def run_one(spec: RunSpec) -> str:
     state, memory) wherever it executes; the output goes to ``RUN/sweep.log``. Returns
     ``SKIPPED`` when another sweep finished the run since it was planned.
     """
-    if _stopping:  # a run queued in a worker after the sweep was stopped
+    if signals.stop_requested():  # a run queued in a worker after the sweep was stopped
         raise KeyboardInterrupt
     run_dir = Path(spec.run_dir)
     env = dict(os.environ)
@@ -529,7 +395,7 @@ def run_one(spec: RunSpec) -> str:
                 env=env,
                 start_new_session=True,
                 pass_fds=(lock_fd,),
-                preexec_fn=_default_signals,
+                preexec_fn=signals.default_signals,
             )
             try:
                 # Polled, not proc.wait(): Ray's cancel raises KeyboardInterrupt only when
@@ -537,7 +403,7 @@ def run_one(spec: RunSpec) -> str:
                 while proc.poll() is None:
                     time.sleep(0.2)
             except KeyboardInterrupt:
-                _stop_child(proc)
+                signals.stop_child(proc)
                 raise
     if proc.returncode != 0:
         tail = log_path.read_text(errors="replace").strip().splitlines()[-1:]
@@ -547,72 +413,6 @@ def run_one(spec: RunSpec) -> str:
             + f" (see {log_path})"
         )
     return str(read_status(run_dir).get("state", "unknown"))
-
-
-# Seconds a stopped run gets to finish its training step and write its checkpoint.
-STOP_GRACE_S = 600.0
-
-# What stops a sweep: Ctrl-C, `kill` or a scheduler, and a closed terminal or ssh session.
-STOP_SIGNALS = tuple(
-    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
-)
-
-
-def _stop_child(proc: subprocess.Popen[bytes]) -> None:
-    """Ask a run to stop like Ctrl-C does (it checkpoints) and wait for it to exit."""
-    old = {}
-    if threading.current_thread() is threading.main_thread():  # e.g. not in a Ray task thread
-        old = {sig: signal.signal(sig, signal.SIG_IGN) for sig in STOP_SIGNALS}
-    try:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=STOP_GRACE_S)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-
-
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
-_stopping = False  # set in a pool worker once the sweep told it to stop
-
-
-def _worker_stop(signum: int, frame: Any) -> None:
-    global _stopping
-    _stopping = True
-    raise KeyboardInterrupt
-
-
-def _worker_init() -> None:
-    """Pool workers leave the terminal's Ctrl-C and hang-up to the parent, which sends
-    SIGTERM (the runs themselves get default signals back, see _default_signals)."""
-    for sig in STOP_SIGNALS:
-        signal.signal(sig, _worker_stop if sig == signal.SIGTERM else signal.SIG_IGN)
-
-
-@contextlib.contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """Treat SIGTERM (``kill``, a scheduler) and SIGHUP (a closed terminal or ssh session)
-    like Ctrl-C while the sweep runs. A SIGHUP ignored on purpose (``nohup``) stays so."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    sigs = [signal.SIGTERM]
-    hup = getattr(signal, "SIGHUP", None)
-    if hup is not None and signal.getsignal(hup) is not signal.SIG_IGN:
-        sigs.append(hup)
-    old = {sig: signal.signal(sig, _raise_interrupt) for sig in sigs}
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
 
 
 # ---------------------------------------------------------------------------- many runs
@@ -720,7 +520,7 @@ def _run_pool(
     pool = ProcessPoolExecutor(
         max_workers=min(workers, len(todo)),
         mp_context=get_context("spawn"),
-        initializer=_worker_init,
+        initializer=signals.worker_init,
     )
     pending: dict[Future[str], RunSpec] = {pool.submit(_call, run_fn, s): s for s in todo}
     try:
@@ -737,9 +537,7 @@ def _run_pool(
         # so nothing keeps training after the sweep says it stopped.
         for fut in pending:
             fut.cancel()
-        for process in list(getattr(pool, "_processes", {}).values()):
-            with contextlib.suppress(ProcessLookupError, OSError):
-                os.kill(process.pid, signal.SIGTERM)
+        signals.stop_workers(p.pid for p in list(getattr(pool, "_processes", {}).values()))
         pool.shutdown(wait=True, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
@@ -760,7 +558,7 @@ def _run_ray(
     started = False
     if not ray.is_initialized():
         # ray.init makes SIGTERM exit at once; the sweep's own handler stops the runs first.
-        with _keep_signal_handlers():
+        with signals.keep_signal_handlers():
             if address:
                 ray.init(address=address, log_to_driver=False)
             else:
@@ -786,21 +584,6 @@ def _run_ray(
             ray.shutdown()
 
 
-@contextlib.contextmanager
-def _keep_signal_handlers() -> Iterator[None]:
-    """Put back the Python handlers of STOP_SIGNALS that the block replaced."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            if handler is not None:  # None: set outside Python, cannot be put back
-                signal.signal(sig, handler)
-
-
 def _cancel_ray(ray: Any, refs: list[Any]) -> None:
     """Stop Ray tasks the way pool workers stop, before ``ray.shutdown`` kills them.
 
@@ -813,7 +596,7 @@ def _cancel_ray(ray: Any, refs: list[Any]) -> None:
         with contextlib.suppress(Exception):  # finished meanwhile, or already gone
             ray.cancel(ref, force=False)
     if refs:
-        ray.wait(refs, num_returns=len(refs), timeout=STOP_GRACE_S + 30)
+        ray.wait(refs, num_returns=len(refs), timeout=signals.STOP_GRACE_S + 30)
 
 
 # ---------------------------------------------------------------------------- manifest

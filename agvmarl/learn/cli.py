@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 from agvmarl.cli import seed_type
@@ -69,6 +70,34 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     e.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
     e.set_defaults(func=run_eval)
+
+
+def train_argv(
+    algo: str,
+    layout: str,
+    seed: int,
+    out: str | Path,
+    preset: str | None = None,
+    overrides: Sequence[str] = (),
+    resume: bool = False,
+    progress: bool = True,
+) -> list[str]:
+    """The arguments of ``agvmarl train`` (from ``train`` on) that :func:`register`'s parser
+    reads back as these values; what a sweep runs for one learner run.
+
+    ``overrides`` are ``KEY=VALUE`` texts, one ``--set`` each, in order.
+    """
+    argv = ["train", "--algo", algo, "--layout", layout, "--seed", str(seed)]
+    if preset is not None:
+        argv += ["--preset", preset]
+    for text in overrides:
+        argv += ["--set", text]
+    argv += ["--out", str(out)]
+    if not progress:
+        argv.append("--no-progress")
+    if resume:
+        argv.append("--resume")
+    return argv
 
 
 # What a resumed run may change: how long it trains and where, not what it learns.

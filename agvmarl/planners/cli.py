@@ -18,6 +18,7 @@ import csv
 import json
 import math
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +73,33 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_overrides_argument(b, "warehouse option, e.g. --set n_agents=4")
     b.add_argument("--json", action="store_true", help="print all parts of the bound as JSON")
     b.set_defaults(func=run_bound)
+
+
+def baseline_argv(
+    planner: str,
+    layout: str,
+    seed: int,
+    out: str | Path | None = None,
+    episodes: int | None = None,
+    overrides: Sequence[str] = (),
+    options: Sequence[str] = (),
+) -> list[str]:
+    """The arguments of ``agvmarl baseline`` (from ``baseline`` on) that :func:`register`'s
+    parser reads back as these values; what a sweep runs for one planner run.
+
+    ``overrides`` are warehouse ``KEY=VALUE`` texts (one ``--set`` each), ``options`` the
+    planner's (one ``--option`` each); ``episodes`` None leaves the command's default.
+    """
+    argv = ["baseline", "--planner", planner, "--layout", layout, "--seed", str(seed)]
+    if episodes is not None:
+        argv += ["--episodes", str(episodes)]
+    for text in overrides:
+        argv += ["--set", text]
+    for text in options:
+        argv += ["--option", text]
+    if out is not None:
+        argv += ["--out", str(out)]
+    return argv
 
 
 def _warehouse_config(overrides: list[str]) -> WarehouseConfig:

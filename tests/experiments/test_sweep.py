@@ -1,4 +1,3 @@
-import argparse
 import contextlib
 import json
 import re
@@ -139,78 +138,6 @@ def test_manifest_refuses_to_mix_configurations(tmp_path):
         sweep.write_manifest(tmp_path, ["qmix"], ["small"], [0], "paper", [])
 
 
-def _fake_train_parser(with_seed=True):
-    p = argparse.ArgumentParser(prog="agvmarl train")
-    p.add_argument("--algo", choices=["qmix-local", "qmix", "vdn", "iql"])
-    p.add_argument("--layout")
-    if with_seed:
-        p.add_argument("--seed", type=int)
-    p.add_argument("--preset")
-    p.add_argument("--set", action="append")
-    p.add_argument("--out")
-    p.add_argument("--resume", action="store_true")
-    return p
-
-
-def test_train_command_follows_the_learners_options(monkeypatch, tmp_path):
-    monkeypatch.setattr(sweep, "_subcommand", lambda name: _fake_train_parser())
-    spec = sweep.RunSpec("qmix", "small", 3, str(tmp_path), "quick", ("lr=0.1",), resume=True)
-    assert sweep._command_argv(spec) == [
-        "train",
-        "--algo",
-        "qmix",
-        "--layout",
-        "small",
-        "--seed",
-        "3",
-        "--preset",
-        "quick",
-        "--set",
-        "lr=0.1",
-        "--out",
-        str(tmp_path),
-        "--resume",
-    ]
-    monkeypatch.setattr(sweep, "_subcommand", lambda name: _fake_train_parser(with_seed=False))
-    argv = sweep._command_argv(sweep.RunSpec("iql", "large", 1, str(tmp_path)))
-    assert argv[argv.index("--set") + 1] == "seed=1"
-    with pytest.raises(ConfigError, match="not one of"):
-        sweep._command_argv(sweep.RunSpec("qmax", "small", 0, str(tmp_path)))
-    monkeypatch.setattr(sweep, "_subcommand", lambda name: None)
-    with pytest.raises(AgvmarlError, match="agvmarl train. is not available"):
-        sweep._command_argv(spec)
-
-
-def test_baseline_command_gets_only_warehouse_options(monkeypatch, tmp_path):
-    p = argparse.ArgumentParser(prog="agvmarl baseline")
-    for flag in ("--planner", "--layout", "--seed", "--out"):
-        p.add_argument(flag)
-    p.add_argument("--set", action="append")
-    monkeypatch.setattr(sweep, "_subcommand", lambda name: p)
-    spec = sweep.RunSpec(
-        "planner:pibt",
-        "large",
-        2,
-        str(tmp_path),
-        "paper",  # as in `reproduce`: the learners' run preset means nothing to planners
-        ("lr=0.1", "env.max_steps=50"),
-        resume=True,
-    )
-    assert sweep._command_argv(spec) == [
-        "baseline",
-        "--planner",
-        "pibt",
-        "--layout",
-        "large",
-        "--seed",
-        "2",
-        "--set",
-        "max_steps=50",
-        "--out",
-        str(tmp_path),
-    ]
-
-
 def test_run_one_shells_out_and_logs(monkeypatch, tmp_path):
     spec = sweep.RunSpec("qmix", "small", 0, str(tmp_path / "run"), threads=1)
     monkeypatch.setattr(
@@ -305,17 +232,6 @@ def test_a_train_run_killed_before_its_first_checkpoint_is_trained_again(tmp_pat
     assert json.loads((run / "status.json").read_text())["state"] == "finished"
     assert (run.parent / ".seed0.incomplete-1" / "config.yaml").read_text() == "algo: qmix\n"
     assert [r.path for r in find_runs(tmp_path)] == [run]  # the old one is no seed of its own
-
-
-def test_missing_learners_is_one_clear_error(monkeypatch, tmp_path):
-    real = sweep.importlib.util.find_spec
-    monkeypatch.setattr(
-        sweep.importlib.util,
-        "find_spec",
-        lambda name: None if name == "agvmarl.learn" else real(name),
-    )
-    with pytest.raises(AgvmarlError, match="learners .agvmarl.learn."):
-        sweep.require_backends(grid(tmp_path))
 
 
 def test_cli_sweep_synthetic_dry_run_and_errors(tmp_path):
