@@ -2,19 +2,23 @@
 
 Every config in the project is a (possibly nested) dataclass with defaults. ``from_mapping``
 builds one from a plain dict (a preset file, a YAML config, ``--set`` overrides) and rejects
-unknown keys and values of the wrong type with a :class:`ConfigError` naming the key.
+unknown keys and values of the wrong type with a :class:`ConfigError` naming the key. A field
+may carry its one-line documentation as ``doc`` metadata (:func:`opt`); :func:`field_docs`
+reads it back, so ``--help`` texts are built from the dataclass itself.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import json
 import math
 import re
 import types
 import typing
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 import yaml
@@ -53,6 +57,54 @@ def check_count(value: Any, what: str) -> int:
     if not is_integer(value) or value < 1:
         raise ConfigError(f"{what} must be a positive integer, got {value!r}")
     return int(value)
+
+
+def opt(default: Any, doc: str) -> Any:
+    """A dataclass field with ``default`` and its one-line ``doc`` (kept as field metadata).
+
+    A list or dict default is copied for every instance (a ``default_factory``), so
+    ``x: list[int] = opt([16], "…")`` is safe.
+    """
+    metadata = {"doc": doc}
+    if isinstance(default, list | dict | set):
+        return dataclasses.field(default_factory=lambda: copy.deepcopy(default), metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+class FieldDoc(NamedTuple):
+    """One configuration key as ``--help`` shows it."""
+
+    key: str  # the field's name, after ``prefix`` (e.g. ``env.max_steps``)
+    default: str  # the default as it would be written in ``--set key=value``
+    doc: str  # the field's ``doc`` metadata; "" where it has none
+
+
+def field_docs(cls: type, prefix: str = "") -> list[FieldDoc]:
+    """Every init field of dataclass ``cls`` with its default and doc, in declaration order."""
+    out = []
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        if f.default is not dataclasses.MISSING:
+            default = format_value(f.default)
+        elif f.default_factory is not dataclasses.MISSING:
+            default = format_value(f.default_factory())
+        else:
+            default = "(required)"
+        out.append(FieldDoc(prefix + f.name, default, str(f.metadata.get("doc", ""))))
+    return out
+
+
+def format_value(value: Any) -> str:
+    """``value`` as it is written in ``--set key=value`` (and read back by parse_override)."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, tuple):
+        value = list(value)
+    try:
+        return json.dumps(value)  # true, null, [8, 16], {}, 0.0005
+    except TypeError:
+        return repr(value)
 
 
 def _coerce(value: Any, annotation: Any, key: str) -> Any:

@@ -1,32 +1,32 @@
 """The learners' typed configuration, presets and how a run's config is resolved.
 
 A run's configuration is one flat :class:`TrainConfig` (plus ``env``, a mapping of warehouse
-options). It is resolved, later sources winning, from::
+options); every field carries its one-line doc (``agvmarl train --help`` lists them all). It
+is resolved, later sources winning, from::
 
     defaults (SPEC §8)  <-  algorithm preset (--algo)  <-  run preset (--preset)  <-  --set
 
 Presets are YAML data in ``agvmarl/presets/``: an *algorithm* preset holds the keys that make
 an algorithm (``mixer``, ``w_global``, ``w_local``); a *run* preset (``quick``, ``paper``)
-holds budgets and hyperparameters. The same keys work in ``--set key=value``, in the
-``config`` mapping of :func:`agvmarl.learn.api.train` and in a run's ``config.yaml``.
+holds budgets and hyperparameters. They are read once into the registries :data:`ALGOS` and
+:data:`RUN_PRESETS`. The same keys work in ``--set key=value``, in the ``config`` mapping of
+:func:`agvmarl.learn.api.train` and in a run's ``config.yaml``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import os
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
-from typing import Any, Literal
+from typing import Any
 
 import yaml
 
-from agvmarl.config import MAX_RUN_SEED, from_mapping, merge, nest, to_mapping
+from agvmarl.config import MAX_RUN_SEED, from_mapping, merge, nest, opt, to_mapping
 from agvmarl.errors import ConfigError
 
-MIXERS = ("none", "vdn", "qmix")
 # Keys an algorithm preset may set; everything else belongs to run presets or --set.
 ALGO_KEYS = frozenset({"mixer", "w_global", "w_local"})
 
@@ -40,67 +40,67 @@ class TrainConfig:
     """
 
     # --- what is trained where
-    algo: str = "qmix-local"
-    layout: str = "small"
-    seed: int = 0
-    device: str = "cpu"
-    # torch intra-op threads; 0: min(2, CPUs). One is the default: these networks are small,
-    # and on a busy machine two spin-waiting threads were up to 10x slower than one.
-    threads: int = 1
-    env: dict[str, Any] = field(default_factory=dict)  # warehouse options (WarehouseConfig)
+    algo: str = opt("qmix-local", "algorithm preset (--algo); labels the run")
+    layout: str = opt("small", "built-in layout name or layout file (--layout)")
+    seed: int = opt(0, "run seed (networks, exploration, episodes): 0 … 2**31-1")
+    device: str = opt("cpu", "torch device of networks and batches: cpu, cuda, cuda:N, mps")
+    # One is the default: these networks are small, and on a busy machine two spin-waiting
+    # threads were up to 10x slower than one.
+    threads: int = opt(1, "torch intra-op threads; 0: min(2, CPUs)")
+    env: dict[str, Any] = opt({}, "warehouse options (WarehouseConfig), --set env.KEY=VALUE")
 
     # --- algorithm (SPEC §8 table)
-    mixer: Literal["none", "vdn", "qmix"] = "qmix"
-    w_global: float = 1.0
-    w_local: float = 1.0
-    gamma: float = 0.99
-    double_q: bool = True
+    mixer: str = opt("qmix", "forms Q_tot from the agents' Q (agvmarl.learn.mixers.MIXERS)")
+    w_global: float = opt(1.0, "weight of the global TD loss of Q_tot on the team reward")
+    w_local: float = opt(1.0, "weight of the sum of the agents' local TD losses (own rewards)")
+    gamma: float = opt(0.99, "discount factor")
+    double_q: bool = opt(True, "the online network picks the next action, the target values it")
 
     # --- networks
-    obs_channels: list[int] = field(default_factory=lambda: [16])  # conv layers, 3x3
-    obs_stride: int = 2  # stride of the observation convolutions
-    obs_hidden: int = 64  # MLP after the observation encoder
-    rnn_hidden: int = 64  # GRU
-    head_hidden: int = 64  # MLP after the GRU
-    agent_id: bool = False  # append a one-hot agent id to the encoded observation
-    state_channels: list[int] = field(default_factory=lambda: [8, 16])  # 3x3, stride 2
-    state_embed: int = 64  # state encoding fed to the hypernetworks
-    mixing_embed: int = 32  # width of the QMIX mixing layer
-    hypernet_hidden: int = 64  # hidden layer of the hypernetworks (0: linear hypernets)
+    obs_channels: list[int] = opt([16], "conv layers of the observation encoder, 3x3")
+    obs_stride: int = opt(2, "stride of the observation convolutions")
+    obs_hidden: int = opt(64, "MLP after the observation encoder")
+    rnn_hidden: int = opt(64, "GRU")
+    head_hidden: int = opt(64, "MLP after the GRU")
+    agent_id: bool = opt(False, "append a one-hot agent id to the encoded observation")
+    state_channels: list[int] = opt([8, 16], "conv layers of the state encoder, 3x3, stride 2")
+    state_embed: int = opt(64, "state encoding fed to the hypernetworks")
+    mixing_embed: int = opt(32, "width of the QMIX mixing layer")
+    hypernet_hidden: int = opt(64, "hidden layer of the hypernetworks (0: linear hypernets)")
 
     # --- optimisation
-    lr: float = 5e-4
-    adam_eps: float = 1e-5
-    grad_clip: float = 10.0  # max global gradient norm; 0 disables clipping
-    batch_size: int = 32  # sequences per training step
-    chunk_len: int = 50  # trained transitions per sequence; 0: whole episodes
-    burn_in: int = 20  # steps run before each chunk to rebuild the GRU state (no gradient)
-    target_update_interval: int = 200  # training steps between target copies (target_tau 1)
-    target_tau: float = 1.0  # 1: copy; < 1: Polyak step of this size at every training step
+    lr: float = opt(5e-4, "Adam learning rate")
+    adam_eps: float = opt(1e-5, "Adam epsilon")
+    grad_clip: float = opt(10.0, "max global gradient norm; 0 disables clipping")
+    batch_size: int = opt(32, "sequences per training step")
+    chunk_len: int = opt(50, "trained transitions per sequence; 0: whole episodes")
+    burn_in: int = opt(20, "steps run before each chunk to rebuild the GRU state (no gradient)")
+    target_update_interval: int = opt(200, "training steps between target copies (target_tau 1)")
+    target_tau: float = opt(1.0, "1: copy; < 1: Polyak step of this size at every training step")
 
     # --- acting and replay
-    num_envs: int = 16  # environments collected in one batch
-    rollout_steps: int = 4  # batched env steps collected before each training step
-    epsilon_start: float = 1.0
-    epsilon_end: float = 0.05
-    epsilon_anneal_steps: int = 50_000  # env steps of the linear decay
-    buffer_size: int = 5000  # episodes kept in the replay buffer
-    learning_starts: int = 16  # complete episodes in the buffer before training starts
-    replay_compression: int = 6  # zlib level of stored blocks; 0: store uncompressed
-    replay_block: int = 50  # steps per stored block
-    prefetch: bool = True  # sample the next batch in a thread while this one trains
-    replay_float_bits: int = 7  # float16 mantissa bits kept for non-palette floats (<= 10)
+    num_envs: int = opt(16, "environments collected in one batch")
+    rollout_steps: int = opt(4, "batched env steps collected before each training step")
+    epsilon_start: float = opt(1.0, "ε of ε-greedy exploration at the start")
+    epsilon_end: float = opt(0.05, "ε after the linear decay")
+    epsilon_anneal_steps: int = opt(50_000, "env steps of the linear decay")
+    buffer_size: int = opt(5000, "episodes kept in the replay buffer")
+    learning_starts: int = opt(16, "complete episodes in the buffer before training starts")
+    replay_compression: int = opt(6, "zlib level of stored blocks; 0: store uncompressed")
+    replay_block: int = opt(50, "steps per stored block")
+    prefetch: bool = opt(True, "sample the next batch in a thread while this one trains")
+    replay_float_bits: int = opt(7, "float16 mantissa bits kept for non-palette floats (<= 10)")
 
     # --- schedule
-    total_steps: int = 2000  # training steps
-    eval_every: int = 10  # training steps between evaluations (SPEC §8)
-    eval_episodes: int = 5  # greedy episodes per evaluation (SPEC §8)
-    # Evaluations simulated together: snapshots of the agent network taken at eval_batch
-    # successive evaluation points run in one batched simulation (same results, ~4x less
-    # simulator time than one small batch per evaluation).
-    eval_batch: int = 8
-    log_every: int = 10  # training steps between TensorBoard loss scalars
-    checkpoint_every: int = 500  # training steps between checkpoints (and at the end)
+    total_steps: int = opt(2000, "training steps")
+    eval_every: int = opt(10, "training steps between evaluations (SPEC §8)")
+    eval_episodes: int = opt(5, "greedy episodes per evaluation (SPEC §8)")
+    # Snapshots of the agent network taken at eval_batch successive evaluation points run in
+    # one batched simulation: same results, ~4x less simulator time than one small batch per
+    # evaluation.
+    eval_batch: int = opt(8, "evaluations simulated together")
+    log_every: int = opt(10, "training steps between TensorBoard loss scalars")
+    checkpoint_every: int = opt(500, "training steps between checkpoints (and at the end)")
 
     def validate(self) -> None:
         positive = (
@@ -137,6 +137,10 @@ class TrainConfig:
         ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        # Imported here, not at the top: the registry holds torch modules, and configs are
+        # also read where torch is not needed (agvmarl --help, a sweep's checks).
+        from agvmarl.learn.mixers import MIXERS, no_mixer
+
         if self.mixer not in MIXERS:
             raise ConfigError(f"mixer must be one of {', '.join(MIXERS)}; got {self.mixer!r}")
         if self.w_global < 0 or self.w_local < 0 or self.w_global + self.w_local <= 0:
@@ -144,8 +148,8 @@ class TrainConfig:
                 f"w_global and w_local must be >= 0 and not both 0; got "
                 f"{self.w_global}, {self.w_local}"
             )
-        if self.mixer == "none" and self.w_global > 0:
-            raise ConfigError("mixer=none has no Q_tot: set w_global=0 (that is IQL)")
+        if MIXERS[self.mixer] is no_mixer and self.w_global > 0:
+            raise ConfigError(f"mixer={self.mixer} has no Q_tot: set w_global=0 (that is IQL)")
         self._check_algo_names_the_mixer()
         if not 0.0 <= self.gamma <= 1.0:
             raise ConfigError(f"gamma must be in [0, 1], got {self.gamma}")
@@ -188,8 +192,7 @@ class TrainConfig:
         run as IQL. The loss weights may differ from the preset's (ablations)."""
         preset = algo_preset(self.algo)
         if self.mixer != preset.get("mixer", self.mixer):
-            algos, _ = preset_names()
-            fits = [a for a in algos if _read_preset(a).get("mixer") == self.mixer]
+            fits = [a for a, keys in ALGOS.items() if keys.get("mixer") == self.mixer]
             raise ConfigError(
                 f"algo {self.algo} trains mixer={preset['mixer']}; mixer={self.mixer} is "
                 f"another algorithm: use --algo {' or '.join(fits)} (set w_global/w_local "
@@ -210,50 +213,45 @@ def check_device(device: str) -> str:
 KNOWN_KEYS = tuple(f.name for f in dataclasses.fields(TrainConfig))
 
 
-def _presets_dir() -> Any:
-    return resources.files("agvmarl") / "presets"
-
-
-def preset_names() -> tuple[list[str], list[str]]:
-    """``(algorithm presets, run presets)`` shipped in ``agvmarl/presets``."""
-    algos: list[str] = []
-    runs: list[str] = []
-    for entry in sorted(_presets_dir().iterdir(), key=lambda p: p.name):
-        if entry.name.endswith(".yaml"):
-            name = entry.name[: -len(".yaml")]
-            (algos if set(_read_preset(name)) <= ALGO_KEYS else runs).append(name)
+def _read_presets() -> tuple[dict[str, dict[str, Any]], dict[str, dict[str, Any]]]:
+    """``(algorithm presets, run presets)`` of ``agvmarl/presets``: name -> its keys."""
+    algos: dict[str, dict[str, Any]] = {}
+    runs: dict[str, dict[str, Any]] = {}
+    for entry in sorted((resources.files("agvmarl") / "presets").iterdir(), key=lambda p: p.name):
+        if not entry.name.endswith(".yaml"):
+            continue
+        name = entry.name[: -len(".yaml")]
+        data = yaml.safe_load(entry.read_text()) or {}
+        if not isinstance(data, dict):
+            raise ConfigError(f"preset {name!r} is not a mapping")
+        (algos if set(data) <= ALGO_KEYS else runs)[name] = data
     return algos, runs
 
 
-def _read_preset(name: str) -> dict[str, Any]:
-    return dict(_read_preset_file(name))  # a copy: callers merge into it
+# The registries of presets, read once from the YAML files: algorithm name (``--algo``, the
+# ``algo`` key) -> the keys it sets, and run preset name (``--preset``) -> its keys. Every
+# list of algorithms (validation, ``agvmarl train --help``, sweeps) is read from ALGOS; an
+# algorithm is added as a YAML file (or, in a session, an entry here).
+ALGOS, RUN_PRESETS = _read_presets()
 
 
-@functools.cache  # validate() reads presets on every config
-def _read_preset_file(name: str) -> dict[str, Any]:
-    path = _presets_dir() / f"{name}.yaml"
-    if not path.is_file():
-        raise ConfigError(f"no preset named {name!r}")
-    data = yaml.safe_load(path.read_text()) or {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"preset {name!r} is not a mapping")
-    return data
+def preset_names() -> tuple[list[str], list[str]]:
+    """``(algorithm presets, run presets)``: the names of :data:`ALGOS` and RUN_PRESETS."""
+    return list(ALGOS), list(RUN_PRESETS)
 
 
 def algo_preset(name: str) -> dict[str, Any]:
     """The keys of algorithm preset ``name`` (ConfigError naming the known ones if unknown)."""
-    algos, _ = preset_names()
-    if name not in algos:
-        raise ConfigError(f"unknown algo {name!r}; known algos: {', '.join(algos)}")
-    return _read_preset(name)
+    if name not in ALGOS:
+        raise ConfigError(f"unknown algo {name!r}; known algos: {', '.join(ALGOS)}")
+    return dict(ALGOS[name])  # a copy: callers merge into it
 
 
 def run_preset(name: str) -> dict[str, Any]:
     """The keys of run preset ``name`` (``quick``, ``paper``, …)."""
-    _, runs = preset_names()
-    if name not in runs:
-        raise ConfigError(f"unknown preset {name!r}; known presets: {', '.join(runs)}")
-    return _read_preset(name)
+    if name not in RUN_PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; known presets: {', '.join(RUN_PRESETS)}")
+    return dict(RUN_PRESETS[name])
 
 
 def resolve_config(
@@ -289,4 +287,5 @@ def resolve_config(
 
 
 def config_to_yaml(cfg: TrainConfig) -> str:
+    """The resolved config as a run's ``config.yaml`` holds it (and ``--print-config`` shows)."""
     return yaml.safe_dump(to_mapping(cfg), sort_keys=False)

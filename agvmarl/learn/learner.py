@@ -45,17 +45,8 @@ def build_agent(
 
 
 def build_mixer(cfg: TrainConfig, n_agents: int, state_shape: tuple[int, ...]) -> nn.Module | None:
-    if cfg.mixer == "qmix":
-        return make_mixer(
-            "qmix",
-            n_agents,
-            state_shape,
-            state_channels=cfg.state_channels,
-            state_embed=cfg.state_embed,
-            mixing_embed=cfg.mixing_embed,
-            hypernet_hidden=cfg.hypernet_hidden,
-        )
-    return make_mixer(cfg.mixer, n_agents, state_shape)
+    """The mixer ``cfg.mixer`` names in :data:`agvmarl.learn.mixers.MIXERS`; None for IQL."""
+    return make_mixer(cfg.mixer, n_agents, state_shape, cfg)
 
 
 class Learner:

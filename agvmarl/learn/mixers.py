@@ -4,22 +4,35 @@
 * :class:`QMixer`: a two-layer mixing network whose weights and biases come from
   hypernetworks of the (CNN-encoded) state; the mixing weights pass through ``abs`` so that
   ``dQ_tot / dQ^a >= 0`` for every agent (monotonicity).
-* IQL has no mixer (``make_mixer("none") is None``).
+* IQL has no mixer (``"none"``: :func:`no_mixer` builds None).
+
+:data:`MIXERS` is the one registry of mixer names: the ``mixer`` config key, its validation,
+``agvmarl train --help`` and the tests read it. A mixer is added as a module class with a
+``from_config`` factory plus one line in MIXERS (and an algorithm preset that names it).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
+from agvmarl.errors import ConfigError
 from agvmarl.learn.networks import Encoder
+
+if TYPE_CHECKING:
+    from agvmarl.learn.config import TrainConfig
 
 
 class VDNMixer(nn.Module):
     """``q (..., N)``, ``state (..., *state_shape)`` (ignored) -> ``Q_tot (...)``."""
+
+    @classmethod
+    def from_config(cls, cfg: TrainConfig, n_agents: int, state_shape: tuple[int, ...]) -> VDNMixer:
+        return cls()
 
     def forward(self, q: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         return q.sum(dim=-1)
@@ -64,6 +77,18 @@ class QMixer(nn.Module):
             nn.Linear(state_embed, mixing_embed), nn.ReLU(), nn.Linear(mixing_embed, 1)
         )
 
+    @classmethod
+    def from_config(cls, cfg: TrainConfig, n_agents: int, state_shape: tuple[int, ...]) -> QMixer:
+        """The QMIX mixer of a run: sizes from ``state_*``, ``mixing_embed``, ``hypernet_*``."""
+        return cls(
+            n_agents,
+            state_shape,
+            state_channels=cfg.state_channels,
+            state_embed=cfg.state_embed,
+            mixing_embed=cfg.mixing_embed,
+            hypernet_hidden=cfg.hypernet_hidden,
+        )
+
     def weights(self, state: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Mixing parameters for states ``(M, *state_shape)``: ``w1 (M, N, E)`` and
         ``w2 (M, E)``, both non-negative, ``b1 (M, E)`` and ``v (M,)``."""
@@ -81,14 +106,31 @@ class QMixer(nn.Module):
         return ((hidden * w2).sum(dim=-1) + v).reshape(lead)
 
 
+def no_mixer(cfg: TrainConfig, n_agents: int, state_shape: tuple[int, ...]) -> None:
+    """IQL: no Q_tot, so no global loss (a config with this mixer needs ``w_global=0``)."""
+    return None
+
+
+# A mixer's factory: ``(run config, N, state shape) -> the mixer module, or None``. Its
+# module maps ``q (..., N)`` and ``state (..., *state_shape)`` to ``Q_tot (...)``.
+MixerFactory = Callable[["TrainConfig", int, tuple[int, ...]], nn.Module | None]
+
+MIXERS: dict[str, MixerFactory] = {
+    "none": no_mixer,
+    "vdn": VDNMixer.from_config,
+    "qmix": QMixer.from_config,
+}
+
+
 def make_mixer(
-    name: str, n_agents: int, state_shape: Sequence[int], **kwargs: object
+    name: str, n_agents: int, state_shape: Sequence[int], cfg: TrainConfig | None = None
 ) -> nn.Module | None:
-    """``"qmix"`` -> :class:`QMixer`, ``"vdn"`` -> :class:`VDNMixer`, ``"none"`` -> None."""
-    if name == "none":
-        return None
-    if name == "vdn":
-        return VDNMixer()
-    if name == "qmix":
-        return QMixer(n_agents, state_shape, **kwargs)  # type: ignore[arg-type]
-    raise ValueError(f"unknown mixer {name!r}")
+    """The mixer registered as ``name`` (None for ``"none"``), sized by ``cfg`` (a run's
+    config; the defaults when None); ConfigError naming the known mixers if unknown."""
+    if name not in MIXERS:
+        raise ConfigError(f"unknown mixer {name!r}; known mixers: {', '.join(MIXERS)}")
+    if cfg is None:
+        from agvmarl.learn.config import TrainConfig
+
+        cfg = TrainConfig()
+    return MIXERS[name](cfg, n_agents, tuple(int(s) for s in state_shape))
