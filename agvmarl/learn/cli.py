@@ -118,11 +118,11 @@ def config_help() -> str:
     then the algorithms, run presets and mixers: the epilog of ``agvmarl train --help``."""
     from agvmarl.config import FieldDoc, field_docs, format_value
     from agvmarl.learn.config import ALGOS, RUN_PRESETS, TrainConfig
+    from agvmarl.learn.envs import warehouse_options
     from agvmarl.learn.mixers import MIXERS
-    from agvmarl.sim.config import WarehouseConfig
 
     learner = field_docs(TrainConfig)
-    warehouse = field_docs(WarehouseConfig, prefix="env.")
+    warehouse = field_docs(warehouse_options(), prefix="env.")
     width = max(len(f.key) for f in learner + warehouse)
     dwidth = min(12, max(len(f.default) for f in learner + warehouse))
 
@@ -143,7 +143,10 @@ def config_help() -> str:
 
     lines = ["config keys (--set KEY=VALUE; defaults <- --algo <- --preset <- --set):"]
     lines += table(learner)
-    lines += ["", "warehouse options (--set env.KEY=VALUE; agvmarl/sim/config.py):"]
+    lines += [
+        "",
+        "warehouse options (--set env.KEY=VALUE):",
+    ]
     lines += table(warehouse)
     lines += ["", "algorithms (--algo):"]
     lines += [row(f"  {name:<{width}}  ", keys(preset)) for name, preset in ALGOS.items()]

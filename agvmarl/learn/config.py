@@ -59,9 +59,9 @@ class TrainConfig:
     # --- networks
     obs_channels: list[int] = opt([16], "conv layers of the observation encoder, 3x3")
     obs_stride: int = opt(2, "stride of the observation convolutions")
-    obs_hidden: int = opt(64, "MLP after the observation encoder")
-    rnn_hidden: int = opt(64, "GRU")
-    head_hidden: int = opt(64, "MLP after the GRU")
+    obs_hidden: int = opt(64, "width of the MLP after the observation encoder")
+    rnn_hidden: int = opt(64, "width of the GRU")
+    head_hidden: int = opt(64, "width of the MLP after the GRU")
     agent_id: bool = opt(False, "append a one-hot agent id to the encoded observation")
     state_channels: list[int] = opt([8, 16], "conv layers of the state encoder, 3x3, stride 2")
     state_embed: int = opt(64, "state encoding fed to the hypernetworks")
@@ -137,8 +137,8 @@ class TrainConfig:
         ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
-        # Imported here, not at the top: the registry holds torch modules, and configs are
-        # also read where torch is not needed (agvmarl --help, a sweep's checks).
+        # Imported here, not at the top: the registry holds torch modules, and this module is
+        # imported where torch is not wanted (``agvmarl --help`` builds every parser).
         from agvmarl.learn.mixers import MIXERS, no_mixer
 
         if self.mixer not in MIXERS:

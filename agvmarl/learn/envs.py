@@ -229,6 +229,13 @@ def warehouse_batch(layout: str, num_envs: int, options: dict[str, Any]) -> Batc
     return WarehouseBatch(layout, num_envs=num_envs, config=config)
 
 
+def warehouse_options() -> type:
+    """The dataclass of our warehouse's options (the ``env.*`` keys), for help texts."""
+    from agvmarl.sim.config import WarehouseConfig
+
+    return WarehouseConfig
+
+
 def env_factory(env: str | Callable[[], Any], options: dict[str, Any] | None = None) -> EnvSpec:
     """An :class:`EnvSpec` for a layout name / file (our warehouse) or a PettingZoo factory.
 

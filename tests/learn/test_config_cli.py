@@ -2,14 +2,27 @@
 
 from __future__ import annotations
 
+import dataclasses
+import re
 from pathlib import Path
 
 import pytest
 import yaml
 
 from agvmarl.cli import main
+from agvmarl.config import format_value
 from agvmarl.errors import ConfigError
-from agvmarl.learn.config import TrainConfig, algo_preset, preset_names, resolve_config
+from agvmarl.learn.config import (
+    ALGOS,
+    RUN_PRESETS,
+    TrainConfig,
+    algo_preset,
+    config_to_yaml,
+    preset_names,
+    resolve_config,
+)
+from agvmarl.learn.mixers import MIXERS
+from agvmarl.sim.config import WarehouseConfig
 
 
 def test_defaults_follow_spec() -> None:
@@ -67,22 +80,112 @@ def _cli(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]
     return code, err
 
 
-@pytest.mark.parametrize(
-    ("args", "message"),
-    [
-        (["--algo", "qmax"], "unknown algo 'qmax'"),
-        (["--set", "lr_x=1"], "unknown config key lr_x"),
-        (["--set", "lr"], "not of the form key=value"),
-        (["--set", "env.pick_stepz=3"], "env.pick_stepz"),
-        (["--layout", "nowhere.txt"], "nowhere.txt"),
-    ],
-)
+BAD_TRAIN_ARGS = [
+    (["--algo", "qmax"], "unknown algo 'qmax'"),
+    (["--set", "lr_x=1"], "unknown config key lr_x"),
+    (["--set", "lr"], "not of the form key=value"),
+    (["--set", "env.pick_stepz=3"], "env.pick_stepz"),
+    (["--layout", "nowhere.txt"], "nowhere.txt"),
+]
+
+
+@pytest.mark.parametrize(("args", "message"), BAD_TRAIN_ARGS)
 def test_cli_train_errors_are_one_line(
     args: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     code, err = _cli(["train", "--out", str(tmp_path / "r"), "--no-progress", *args], capsys)
     assert code == 2
     assert err.startswith("agvmarl: error:") and message in err and "\n" not in err
+
+
+def test_algos_registry_is_the_algorithm_presets() -> None:
+    assert list(ALGOS) == preset_names()[0] and list(RUN_PRESETS) == preset_names()[1]
+    assert ALGOS["qmix-local"] == {"mixer": "qmix", "w_global": 1.0, "w_local": 1.0}
+    algo_preset("iql")["mixer"] = "qmix"  # a copy: the registry keeps its keys
+    assert ALGOS["iql"]["mixer"] == "none"
+
+
+def test_every_config_key_has_a_doc_and_list_defaults_are_not_shared() -> None:
+    for f in dataclasses.fields(TrainConfig):
+        assert f.metadata.get("doc", "").strip(), f"{f.name} has no doc"
+    assert TrainConfig().obs_channels == [16]
+    assert TrainConfig().obs_channels is not TrainConfig().obs_channels
+
+
+def _train_help(capsys: pytest.CaptureFixture[str]) -> str:
+    with pytest.raises(SystemExit) as stop:
+        main(["train", "--help"])
+    assert stop.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_train_help_lists_every_key_with_its_default_and_doc(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    text = _train_help(capsys)
+    for f in dataclasses.fields(TrainConfig):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        doc_start = f.metadata["doc"].split()[0]
+        line = rf"^  {f.name} +{re.escape(format_value(default))} +{re.escape(doc_start)}"
+        assert re.search(line, text, re.M), f"{f.name} missing from train --help"
+    for f in dataclasses.fields(WarehouseConfig):  # docs where the simulator gives them
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        assert re.search(rf"^  env\.{f.name} +{re.escape(format_value(default))}", text, re.M)
+    for name in [*ALGOS, *RUN_PRESETS]:
+        assert re.search(rf"^  {re.escape(name)} +\S+=", text, re.M), name
+    assert f"mixers (--set mixer=NAME): {', '.join(MIXERS)}" in text
+
+
+@pytest.mark.parametrize(
+    ("args", "algo", "preset", "overrides"),
+    [
+        ([], None, None, {}),
+        (
+            ["--algo", "iql", "--preset", "quick", "--set", "lr=1e-3", "--set", "env.pick_steps=5"],
+            "iql",
+            "quick",
+            {"lr": 1e-3, "env.pick_steps": 5},
+        ),
+        (
+            ["--algo", "vdn", "--layout", "large", "--seed", "7", "--device", "cpu"],
+            "vdn",
+            None,
+            {"layout": "large", "seed": 7, "device": "cpu"},
+        ),
+    ],
+)
+def test_print_config_prints_the_resolved_config_and_writes_nothing(
+    args: list[str],
+    algo: str | None,
+    preset: str | None,
+    overrides: dict,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", *args, "--print-config"]) == 0
+    out = capsys.readouterr().out
+    cfg = resolve_config(algo, preset=preset, overrides=overrides)
+    assert out == config_to_yaml(cfg)  # the text a run's config.yaml gets
+    assert resolve_config(base=yaml.safe_load(out)) == cfg
+    assert list(tmp_path.iterdir()) == []  # no run directory, no file
+
+
+@pytest.mark.parametrize(("args", "message"), BAD_TRAIN_ARGS)
+def test_print_config_errors_are_one_line(
+    args: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, err = _cli(["train", "--print-config", *args], capsys)
+    assert code == 2 and capsys.readouterr().out == ""
+    assert err.startswith("agvmarl: error:") and message in err and "\n" not in err
+
+
+def test_train_needs_out_unless_it_prints_the_config(capsys: pytest.CaptureFixture[str]) -> None:
+    code, err = _cli(["train", "--no-progress"], capsys)
+    assert code == 2 and "--out DIR is required" in err and "\n" not in err
+    code, err = _cli(["train", "--resume", "--print-config"], capsys)
+    assert code == 2 and "--resume needs --out" in err
 
 
 def test_cli_checkpoint_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
