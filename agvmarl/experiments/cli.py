@@ -500,13 +500,13 @@ def _write_transfer(
     loses at most the cell in progress and ``resume`` plays only the rest; the finished
     table replaces ``OUT`` and ``OUT.csv`` (an earlier table stays until then).
     """
+    from agvmarl.experiments.tables import write_section
     from agvmarl.experiments.transfer import (
         append_transfer_csv,
         evaluate_transfer,
         learner_runs,
         read_transfer_csv,
-        transfer_markdown,
-        write_transfer_csv,
+        transfer_section,
     )
 
     runs = learner_runs(sources)
@@ -544,10 +544,9 @@ def _write_transfer(
             file=sys.stderr,
         )
         raise
-    out.write_text(transfer_markdown(cells))
-    csv_path = write_transfer_csv(cells, out.with_suffix(".csv"))
+    md_path, csv_path = write_section(transfer_section(cells), out)
     partial.unlink(missing_ok=True)
-    print(f"wrote {out}\nwrote {csv_path}")
+    print(f"wrote {md_path}\nwrote {csv_path}")
 
 
 def cmd_watch(args: argparse.Namespace) -> int:

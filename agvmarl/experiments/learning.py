@@ -28,11 +28,9 @@ early, counts as fast; the final table says how much each learnt.
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -45,6 +43,7 @@ from agvmarl.experiments.runs import (
     group_runs,
 )
 from agvmarl.experiments.stats import Summary, sign_test_p, summarize
+from agvmarl.experiments.tables import Section, Table, Value
 
 
 @dataclass(frozen=True)
@@ -228,18 +227,22 @@ def _mean_ci(s: Summary, digits: int) -> str:
     )
 
 
-def learning_markdown(
+def learning_section(
     rows: Sequence[LearningRow],
     measure: Measure = Measure(),
     note: str = "",
     paired: Sequence[PairedRow] = (),
-) -> str:
-    """The table as Markdown: speed and steadiness (mean ± 95 % CI, then per seed), finals;
-    then, if given, the seed-paired counts of :func:`paired_table`."""
+) -> Section:
+    """``learning.md``: speed and steadiness (mean ± 95 % CI, then per seed) and the finals,
+    then, if given, the seed-paired counts of :func:`paired_table`; ``learning.csv``: one
+    line per run. Empty (no files) without rows: no learner runs."""
+    heading = "Learning speed and steadiness"
+    if not rows:
+        return Section("learning", heading, ())
     pct = f"{100 * measure.fraction:g} %"
     late_pct = f"{100 * measure.late_from:g} %"
     window = measure.window
-    head = [
+    head = (
         "layout",
         "algorithm",
         "seeds",
@@ -248,24 +251,23 @@ def learning_markdown(
         "late sd (mean ± 95 % CI)",
         "per seed",
         "final, per seed",
-    ]
-    lines = ["| " + " | ".join(head) + " |", "|---|---|---|" + "--:|" * (len(head) - 3)]
+    )
+    shown: list[tuple[Value, ...]] = []
     for r in rows:
-        seeds = ", ".join("?" if p.run.seed is None else str(p.run.seed) for p in r.runs)
-        cells = [
-            r.layout,
-            r.algo,
-            seeds,
-            _mean_ci(r.speed, 0),
-            ", ".join(_num(p.steps_to_fraction, 0) for p in r.runs),
-            _mean_ci(r.steadiness, 2),
-            ", ".join(_num(p.late_sd, 2) for p in r.runs),
-            ", ".join(_num(p.final, 1) for p in r.runs),
-        ]
-        lines.append("| " + " | ".join(cells) + " |")
+        shown.append(
+            (
+                r.layout,
+                r.algo,
+                ", ".join("?" if p.run.seed is None else str(p.run.seed) for p in r.runs),
+                _mean_ci(r.speed, 0),
+                ", ".join(_num(p.steps_to_fraction, 0) for p in r.runs),
+                _mean_ci(r.steadiness, 2),
+                ", ".join(_num(p.late_sd, 2) for p in r.runs),
+                ", ".join(_num(p.final, 1) for p in r.runs),
+            )
+        )
     label = METRIC_LABELS.get(measure.metric, measure.metric)
-    lines.append("")
-    lines.append(
+    explained = (
         f"On {label}. Steps to {pct}: the first training step at which the mean of the last "
         f"{window} evaluations has covered {pct} of the run's gain, from its first evaluation "
         f"to its final performance (mean of its last {window} evaluations). Late sd: the "
@@ -274,50 +276,10 @@ def learning_markdown(
         "Mean ± half width of the 95 % Student-t interval over seeds; the per-seed values "
         "are in the order of the seeds column." + (f" {note}" if note else "")
     )
+    tables = [Table(head, tuple(shown), notes=(explained,), left=3)]
     if paired:
-        lines += ["", *_paired_lines(paired, measure)]
-    return "\n".join(lines) + "\n"
-
-
-def _paired_lines(paired: Sequence[PairedRow], measure: Measure) -> list[str]:
-    def p_text(c: PairCount) -> str:
-        return f"{c.p_value:.3g}" if math.isfinite(c.p_value) else "–"
-
-    pct = f"{100 * measure.fraction:g} %"
-    reference = paired[0].reference
-    lines = [
-        f"| layout | {reference} against | seed pairs | faster (ref : other) | sign p "
-        "| steadier (ref : other) | sign p |",
-        "|---|---|--:|--:|--:|--:|--:|",
-    ]
-    for r in paired:
-        fast, steady = r.faster, r.steadier
-        steady_text = f"{steady.reference_better} : {steady.other_better}"
-        if steady.pairs != fast.pairs:
-            steady_text += f" (of {steady.pairs})"
-        lines.append(
-            f"| {r.layout} | {r.algo} | {fast.pairs} "
-            f"| {fast.reference_better} : {fast.other_better} | {p_text(fast)} "
-            f"| {steady_text} | {p_text(steady)} |"
-        )
-    lines += [
-        "",
-        f"Runs paired by seed: in how many pairs {reference} is faster (fewer steps to {pct} "
-        "of its own gain; a run that ends no better than it started, – above, is the slower, "
-        "and two such runs tie) or steadier (lower late sd; pairs where a run has none are "
-        "left out) than the other algorithm, and the other way round; ties count for "
-        "neither. Sign p: exact two-sided sign test over the untied pairs, not corrected for "
-        "multiple comparisons; with n untied pairs it is at least 2/2ⁿ (0.0625 for 5).",
-    ]
-    return lines
-
-
-def write_learning_csv(
-    rows: Sequence[LearningRow], path: str | Path, measure: Measure = Measure()
-) -> Path:
-    """One line per run: its final value, steps to ``fraction``, late sd and late evals."""
-    path = Path(path)
-    cols = [
+        tables.append(_paired_table(paired, measure))
+    cols = (
         "layout",
         "algo",
         "seed",
@@ -328,25 +290,66 @@ def write_learning_csv(
         "late_from",
         "late_sd",
         "late_evals",
-    ]
-    with path.open("w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(cols)
-        for r in rows:
-            for p in r.runs:
-                line = [
-                    r.layout,
-                    r.algo,
-                    "" if p.run.seed is None else p.run.seed,
-                    measure.metric,
-                    p.final,
-                    measure.fraction,
-                    p.steps_to_fraction,
-                    measure.late_from,
-                    p.late_sd,
-                    p.late_evals,
-                ]
-                writer.writerow(
-                    ["" if isinstance(v, float) and not math.isfinite(v) else v for v in line]
-                )
-    return path
+    )
+    data = tuple(
+        (
+            r.layout,
+            r.algo,
+            "" if p.run.seed is None else p.run.seed,
+            measure.metric,
+            p.final,
+            measure.fraction,
+            p.steps_to_fraction,
+            measure.late_from,
+            p.late_sd,
+            p.late_evals,
+        )
+        for r in rows
+        for p in r.runs
+    )
+    return Section("learning", heading, tuple(tables), Table(cols, data))
+
+
+def _paired_table(paired: Sequence[PairedRow], measure: Measure) -> Table:
+    """The seed-paired counts of :func:`paired_table` (all against one reference)."""
+
+    def p_text(c: PairCount) -> str:
+        return f"{c.p_value:.3g}" if math.isfinite(c.p_value) else "–"
+
+    pct = f"{100 * measure.fraction:g} %"
+    reference = paired[0].reference
+    head = (
+        "layout",
+        f"{reference} against",
+        "seed pairs",
+        "faster (ref : other)",
+        "sign p",
+        "steadier (ref : other)",
+        "sign p",
+    )
+    shown: list[tuple[Value, ...]] = []
+    for r in paired:
+        fast, steady = r.faster, r.steadier
+        steady_text = f"{steady.reference_better} : {steady.other_better}"
+        if steady.pairs != fast.pairs:
+            steady_text += f" (of {steady.pairs})"
+        shown.append(
+            (
+                r.layout,
+                r.algo,
+                str(fast.pairs),
+                f"{fast.reference_better} : {fast.other_better}",
+                p_text(fast),
+                steady_text,
+                p_text(steady),
+            )
+        )
+    explained = (
+        f"Runs paired by seed: in how many pairs {reference} is faster (fewer steps to {pct} "
+        "of its own gain; a run that ends no better than it started, – above, is the slower, "
+        "and two such runs tie) or steadier (lower late sd; pairs where a run has none are "
+        "left out) than the other algorithm, and the other way round; ties count for "
+        "neither. Sign p: exact two-sided sign test over the untied pairs, not corrected for "
+        "multiple comparisons; with n untied pairs it is at least 2/2ⁿ (0.0625 for 5)."
+    )
+    return Table(head, tuple(shown), notes=(explained,))

@@ -9,7 +9,6 @@ ends; the band needs at least two. Planner runs and the throughput bound are hor
 
 from __future__ import annotations
 
-import csv
 import math
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
@@ -19,13 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from agvmarl.experiments.learning import (
-    Measure,
-    learning_markdown,
-    learning_table,
-    paired_table,
-    write_learning_csv,
-)
+from agvmarl.experiments.learning import Measure, learning_section, learning_table, paired_table
 from agvmarl.experiments.runs import (
     HIGHER_IS_BETTER,
     METRIC_LABELS,
@@ -40,6 +33,7 @@ from agvmarl.experiments.runs import (
     warehouse_config,
 )
 from agvmarl.experiments.stats import Difference, Summary, summarize, t_ppf, welch_difference
+from agvmarl.experiments.tables import Bold, Section, Table, Value, write_sections
 from agvmarl.policy import METRIC_COLUMNS
 
 # Okabe–Ito colours (colour-blind safe); the paper's algorithm gets the strongest one and
@@ -181,20 +175,23 @@ def _is_empty(r: Run) -> bool:
     return not r.unfinished and r.n_evals == 0
 
 
-def table_markdown(
+def _mean_ci(s: Summary, digits: int) -> str:
+    """``mean ± half width`` (no "± …" where there is no interval)."""
+    ci = f" ± {_fmt(s.half_width, digits)}" if math.isfinite(s.half_width) else ""
+    return _fmt(s.mean, digits) + ci
+
+
+def final_section(
     rows: Sequence[FinalRow],
     metrics: Sequence[str] = PAPER_METRICS,
     window: int = 5,
     note: str = "",
-) -> str:
-    """The final-performance table as Markdown; the best mean per layout and metric in bold."""
+) -> Section:
+    """``final.md``: ``metrics`` as mean ± 95 % CI and IQM, the best mean per layout and
+    metric in bold; ``final.csv``: every metric (:data:`ALL_METRICS`) with its sd and n."""
     head = ["layout", "algorithm", "runs", "final step"]
     for m in metrics:
         head += [f"{METRIC_LABELS.get(m, m)} (mean ± 95 % CI)", "IQM"]
-    lines = [
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join(["---"] * 2 + ["--:"] * (len(head) - 2)) + "|",
-    ]
     best: dict[tuple[str, str], float] = {}
     for m in metrics:
         for r in rows:
@@ -208,48 +205,61 @@ def table_markdown(
                 best[key] = max(best[key], s.mean)
             else:
                 best[key] = min(best[key], s.mean)
+    shown: list[tuple[Value, ...]] = []
     for r in rows:
-        cells = [r.layout, r.algo, str(r.n_runs), _fmt(r.final_step, 0)]
+        cells: list[Value] = [r.layout, r.algo, str(r.n_runs), _fmt(r.final_step, 0)]
         for m in metrics:
             s = r.stats.get(m)
             if s is None:
                 cells += ["–", "–"]
                 continue
-            text = _fmt(s.mean) + (
-                f" ± {_fmt(s.half_width)}" if math.isfinite(s.half_width) else ""
-            )
-            if best.get((r.layout, m)) == s.mean:
-                text = f"**{text}**"
-            cells += [text, _fmt(s.iqm)]
-        lines.append("| " + " | ".join(cells) + " |")
-    lines.append("")
-    lines.append(
+            text = _mean_ci(s, 2)
+            cells += [Bold(text) if best.get((r.layout, m)) == s.mean else text, _fmt(s.iqm)]
+        shown.append(tuple(cells))
+    explained = (
         f"Final performance of a run: mean of its last {window} evaluations (planners: "
         "all). Over runs: mean ± half width of the 95 % Student-t interval, and the "
         "interquartile mean (⌊n/4⌋ cut at each end)." + (f" {note}" if note else "")
     )
-    return "\n".join(lines) + "\n"
+    cols = ["layout", "algo", "n_runs", "final_step"]
+    for m in ALL_METRICS:
+        cols += [f"{m}_mean", f"{m}_ci95", f"{m}_iqm", f"{m}_sd", f"{m}_n"]
+    data: list[tuple[Value, ...]] = []
+    for r in rows:
+        line: list[Value] = [r.layout, r.algo, r.n_runs, r.final_step]
+        for m in ALL_METRICS:
+            s = r.stats.get(m)
+            line += [s.mean, s.half_width, s.iqm, s.sd, s.n] if s else [""] * 5
+        data.append(tuple(line))
+    return Section(
+        "final",
+        "Final performance",
+        (Table(tuple(head), tuple(shown), notes=(explained,)),),
+        Table(tuple(cols), tuple(data)),
+    )
 
 
 SUMMARY_METRICS = ("deliveries", "avg_path_length")
 
 
-def summary_markdown(
+def summary_section(
     rows: Sequence[FinalRow],
     bounds: Mapping[str, float] | None = None,
+    note: str = "",
     metrics: Sequence[str] = SUMMARY_METRICS,
-) -> str:
-    """The final table at a glance: one line per algorithm, the layouts side by side, mean ±
-    95 % CI of ``metrics`` (and the throughput bound of each layout in ``bounds``, if any)."""
+) -> Section:
+    """``summary.md``, the final table at a glance: one line per algorithm, the layouts side
+    by side, mean ± 95 % CI of ``metrics`` (and the throughput bound of each layout in
+    ``bounds``, if any). No CSV: ``final.csv`` has its numbers."""
     layouts = list(dict.fromkeys(r.layout for r in rows))
     algos = list(dict.fromkeys(r.algo for r in rows))
     by_key = {(r.layout, r.algo): r for r in rows}
     head = ["final (mean ± 95 % CI over runs)"]
     for layout in layouts:
         head += [f"{layout}: runs"] + [METRIC_LABELS.get(m, m) for m in metrics]
-    lines = ["| " + " | ".join(head) + " |", "|---|" + "--:|" * (len(head) - 1)]
+    shown: list[tuple[Value, ...]] = []
     for algo in algos:
-        cells = [algo]
+        cells: list[Value] = [algo]
         for layout in layouts:
             r = by_key.get((layout, algo))
             cells.append(str(r.n_runs) if r else "–")
@@ -259,9 +269,8 @@ def summary_markdown(
                     cells.append("–")
                     continue
                 digits = 1 if m == "deliveries" else 2  # shelves: tenths are plenty
-                ci = f" ± {_fmt(s.half_width, digits)}" if math.isfinite(s.half_width) else ""
-                cells.append(_fmt(s.mean, digits) + ci)
-        lines.append("| " + " | ".join(cells) + " |")
+                cells.append(_mean_ci(s, digits))
+        shown.append(tuple(cells))
     if bounds and "deliveries" in metrics:
         cells = ["throughput bound"]
         for layout in layouts:
@@ -269,33 +278,9 @@ def summary_markdown(
             for m in metrics:
                 value = bounds.get(layout) if m == "deliveries" else None
                 cells.append("" if value is None else _fmt(value, 1))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def _csv_cells(line: Sequence[Any]) -> list[Any]:
-    """A CSV row with NaN and inf written as empty cells."""
-    return ["" if isinstance(v, float) and not math.isfinite(v) else v for v in line]
-
-
-def write_table_csv(
-    rows: Sequence[FinalRow], path: str | Path, metrics: Sequence[str] = ALL_METRICS
-) -> Path:
-    """The final-performance table as CSV: per metric its mean, CI half width, IQM, sd, n."""
-    path = Path(path)
-    cols = ["layout", "algo", "n_runs", "final_step"]
-    for m in metrics:
-        cols += [f"{m}_mean", f"{m}_ci95", f"{m}_iqm", f"{m}_sd", f"{m}_n"]
-    with path.open("w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(cols)
-        for r in rows:
-            line: list[Any] = [r.layout, r.algo, r.n_runs, r.final_step]
-            for m in metrics:
-                s = r.stats.get(m)
-                line += [s.mean, s.half_width, s.iqm, s.sd, s.n] if s else [""] * 5
-            writer.writerow(_csv_cells(line))
-    return path
+        shown.append(tuple(cells))
+    table = Table(tuple(head), tuple(shown), notes=(note,) if note else (), left=1)
+    return Section("summary", "At a glance", (table,))
 
 
 @dataclass
@@ -354,23 +339,26 @@ def _p_text(p: float) -> str:
     return "< 0.001" if p < 0.001 else f"{p:.3f}"
 
 
-def comparison_markdown(
+def compare_section(
     rows: Sequence[ComparisonRow],
+    reference: str = "qmix-local",
     metrics: Sequence[str] = PAPER_METRICS,
     window: int = 5,
     note: str = "",
-) -> str:
-    """The comparison table as Markdown: difference [95 % CI] and Welch p per metric."""
+) -> Section:
+    """``compare.md``: difference [95 % CI] and Welch p per metric, bold where the interval
+    excludes 0; ``compare.csv``: per metric the difference, CI half width, df, t and p.
+    Empty (no files) without rows: no layout has ``reference`` runs."""
+    heading = f"Against {reference}"
+    if not rows:
+        return Section("compare", heading, ())
     head = ["layout", "algorithm", "runs"]
     for m in metrics:
         head += [f"Δ {METRIC_LABELS.get(m, m)} [95 % CI]", "p"]
-    lines = [
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join(["---"] * 2 + ["--:"] * (len(head) - 2)) + "|",
-    ]
+    shown: list[tuple[Value, ...]] = []
     for r in rows:
         some = next(iter(r.diffs.values()), None)
-        cells = [
+        cells: list[Value] = [
             r.layout,
             f"{r.algo} − {r.reference}",
             f"{some.n_a} vs {some.n_b}" if some else "–",
@@ -383,12 +371,10 @@ def comparison_markdown(
             text = _signed(d.diff)
             if math.isfinite(d.half_width):
                 text += f" [{_signed(d.low)}, {_signed(d.high)}]"
-            p = _p_text(d.p_value)
             excludes_zero = math.isfinite(d.half_width) and (d.low > 0 or d.high < 0)
-            cells += [f"**{text}**" if excludes_zero else text, p]
-        lines.append("| " + " | ".join(cells) + " |")
-    lines.append("")
-    lines.append(
+            cells += [Bold(text) if excludes_zero else text, _p_text(d.p_value)]
+        shown.append(tuple(cells))
+    explained = (
         f"Final performance of a run: mean of its last {window} evaluations (planners: all). "
         "Δ: the algorithm's mean over runs minus the reference's, with Welch's 95 % "
         "t-interval (unequal variances) and the two-sided p; bold where the interval "
@@ -396,29 +382,54 @@ def comparison_markdown(
         "and metric: with 5 seeds a lone p near 0.05 is weak evidence."
         + (f" {note}" if note else "")
     )
-    return "\n".join(lines) + "\n"
-
-
-def write_comparison_csv(
-    rows: Sequence[ComparisonRow], path: str | Path, metrics: Sequence[str] = PAPER_METRICS
-) -> Path:
-    """The comparison table as CSV: per metric the difference, CI half width, df, t and p."""
-    path = Path(path)
     cols = ["layout", "algo", "reference", "n_algo", "n_reference"]
     for m in metrics:
         cols += [f"{m}_diff", f"{m}_ci95", f"{m}_df", f"{m}_t", f"{m}_p"]
-    with path.open("w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(cols)
-        for r in rows:
-            some = next(iter(r.diffs.values()), None)
-            line: list[Any] = [r.layout, r.algo, r.reference]
-            line += [some.n_a, some.n_b] if some else ["", ""]
-            for m in metrics:
-                d = r.diffs.get(m)
-                line += [d.diff, d.half_width, d.df, d.t, d.p_value] if d else [""] * 5
-            writer.writerow(_csv_cells(line))
-    return path
+    data: list[tuple[Value, ...]] = []
+    for r in rows:
+        some = next(iter(r.diffs.values()), None)
+        line: list[Value] = [r.layout, r.algo, r.reference]
+        line += [some.n_a, some.n_b] if some else ["", ""]
+        for m in metrics:
+            d = r.diffs.get(m)
+            line += [d.diff, d.half_width, d.df, d.t, d.p_value] if d else [""] * 5
+        data.append(tuple(line))
+    return Section(
+        "compare",
+        heading,
+        (Table(tuple(head), tuple(shown), notes=(explained,)),),
+        Table(tuple(cols), tuple(data)),
+    )
+
+
+def result_sections(
+    runs: Sequence[Run],
+    bounds: Mapping[str, Mapping[str, float]],
+    metrics: Sequence[str] = PAPER_METRICS,
+    final_window: int = 5,
+    confidence: float = 0.95,
+    reference: str = "qmix-local",
+) -> list[Section]:
+    """The tables of a results directory, in the order ``agvmarl plot`` writes them: final,
+    summary, compare and learning (the last two empty where there is nothing to compare).
+
+    ``bounds``: per layout, the reference lines of :func:`layout_bounds` (the summary shows
+    the throughput bound). Unfinished runs and runs without evaluations are left out, and
+    each table's note names them.
+    """
+    complete = [r for r in runs if not r.unfinished and not _is_empty(r)]
+    note = left_out_note(runs)
+    rows = final_table(complete, window=final_window, confidence=confidence)
+    shelves = {k: b["deliveries"] for k, b in bounds.items() if "deliveries" in b}
+    comparisons = comparison_table(complete, reference, metrics, final_window, confidence)
+    measure = Measure(window=final_window)
+    learning = learning_table(complete, measure, confidence)
+    return [
+        final_section(rows, metrics, final_window, note),
+        summary_section(rows, shelves, note),
+        compare_section(comparisons, reference, metrics, final_window, note),
+        learning_section(learning, measure, note, paired_table(learning, reference)),
+    ]
 
 
 def colour_map(algos: Iterable[str]) -> dict[str, str]:
@@ -601,43 +612,36 @@ def _legend(fig: Any, axes: Iterable[Any]) -> None:
         )
 
 
-def plot_results(
-    root: str | Path,
-    out_dir: str | Path | None = None,
+def layout_bounds(runs: Sequence[Run]) -> dict[str, dict[str, float]]:
+    """Per layout, the reference lines of its figures (``{"deliveries": throughput bound}``,
+    or ``{}`` where unavailable), from the settings of its first run."""
+    return {
+        layout: _bound_for(next(iter(by_algo.values()))[0])
+        for layout, by_algo in group_runs(list(runs)).items()
+    }
+
+
+def draw_curves(
+    runs: Sequence[Run],
+    out_dir: str | Path,
+    bounds: Mapping[str, Mapping[str, float]],
     metrics: Sequence[str] = PAPER_METRICS,
     formats: Sequence[str] = ("png", "svg"),
     smooth: int = 1,
     confidence: float = 0.95,
-    final_window: int = 5,
-    tables_dir: str | Path | None = None,
-    reference: str = "qmix-local",
 ) -> list[Path]:
-    """Curves per layout (and all layouts in one figure) plus the final-performance tables.
-
-    Writes ``curves_<layout>.<fmt>`` and ``curves.<fmt>`` to ``out_dir`` (default
-    ``ROOT/figures``) and ``final.md``/``final.csv`` to ``tables_dir`` (``ROOT/tables``), with
-    ``compare.md``/``compare.csv`` (every algorithm against ``reference``) where a layout has
-    ``reference`` runs, and ``learning.md``/``learning.csv`` (how fast and how steadily each
-    learner run learns, :mod:`agvmarl.experiments.learning`) where there are learner runs.
-    Returns the files written.
-    """
+    """``curves_<layout>.<fmt>`` per layout, and ``curves.<fmt>`` (all layouts, one row
+    each) where there are several, in ``out_dir``; ``bounds`` from :func:`layout_bounds`.
+    Returns the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    root = Path(root)
-    runs = find_runs(root)
-    check_unique(runs)
-    out_dir = Path(out_dir) if out_dir else root / "figures"
-    tables_dir = Path(tables_dir) if tables_dir else root / "tables"
+    out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    tables_dir.mkdir(parents=True, exist_ok=True)
-    grouped = group_runs(runs)
+    grouped = group_runs(list(runs))
     colours = colour_map(sorted({r.algo for r in runs if not r.is_planner}, key=algo_order))
-    bounds = {
-        layout: _bound_for(next(iter(by_algo.values()))[0]) for layout, by_algo in grouped.items()
-    }
     written: list[Path] = []
 
     def save(fig: Any, stem: str) -> None:
@@ -685,36 +689,36 @@ def plot_results(
                         )
             _legend(fig, axes.ravel())
             save(fig, "curves")
-    # Curves show unfinished runs as far as they got; final performance is for finished ones.
-    complete = [r for r in runs if not r.unfinished and not _is_empty(r)]
-    note = left_out_note(runs)
-    rows = final_table(complete, window=final_window, confidence=confidence)
-    md = tables_dir / "final.md"
-    md.write_text(table_markdown(rows, metrics, final_window, note))
-    written.append(md)
-    written.append(write_table_csv(rows, tables_dir / "final.csv"))
-    md = tables_dir / "summary.md"
-    shelves = {k: b["deliveries"] for k, b in bounds.items() if "deliveries" in b}
-    md.write_text(summary_markdown(rows, shelves) + (f"\n{note}\n" if note else ""))
-    written.append(md)
-    comparisons = comparison_table(complete, reference, metrics, final_window, confidence)
-    if comparisons:
-        md = tables_dir / "compare.md"
-        md.write_text(comparison_markdown(comparisons, metrics, final_window, note))
-        written.append(md)
-        written.append(write_comparison_csv(comparisons, tables_dir / "compare.csv", metrics))
-    else:  # no stale comparison from an earlier call may outlive its reference
-        for name in ("compare.md", "compare.csv"):
-            (tables_dir / name).unlink(missing_ok=True)
-    measure = Measure(window=final_window)
-    learning = learning_table(complete, measure, confidence)
-    if learning:
-        md = tables_dir / "learning.md"
-        paired = paired_table(learning, reference)
-        md.write_text(learning_markdown(learning, measure, note, paired))
-        written.append(md)
-        written.append(write_learning_csv(learning, tables_dir / "learning.csv", measure))
-    else:  # planners only: no learning table, and none left from an earlier call
-        for name in ("learning.md", "learning.csv"):
-            (tables_dir / name).unlink(missing_ok=True)
     return written
+
+
+def plot_results(
+    root: str | Path,
+    out_dir: str | Path | None = None,
+    metrics: Sequence[str] = PAPER_METRICS,
+    formats: Sequence[str] = ("png", "svg"),
+    smooth: int = 1,
+    confidence: float = 0.95,
+    final_window: int = 5,
+    tables_dir: str | Path | None = None,
+    reference: str = "qmix-local",
+) -> list[Path]:
+    """Curves per layout (and all layouts in one figure) plus the final-performance tables.
+
+    Writes ``curves_<layout>.<fmt>`` and ``curves.<fmt>`` to ``out_dir`` (default
+    ``ROOT/figures``) and ``final.md``/``final.csv`` to ``tables_dir`` (``ROOT/tables``), with
+    ``summary.md`` (the final table at a glance), ``compare.md``/``compare.csv`` (every
+    algorithm against ``reference``) where a layout has ``reference`` runs, and
+    ``learning.md``/``learning.csv`` (how fast and how steadily each learner run learns,
+    :mod:`agvmarl.experiments.learning`) where there are learner runs; see
+    :func:`result_sections`. Returns the files written.
+    """
+    root = Path(root)
+    runs = find_runs(root)
+    check_unique(runs)
+    bounds = layout_bounds(runs)
+    written = draw_curves(
+        runs, out_dir or root / "figures", bounds, metrics, formats, smooth, confidence
+    )
+    sections = result_sections(runs, bounds, metrics, final_window, confidence, reference)
+    return written + write_sections(sections, tables_dir or root / "tables")

@@ -1,8 +1,11 @@
 """One page per results directory: figures, tables, configs and software versions.
 
-``write_report(RESULTS)`` (re)draws the curves and tables, then writes ``report.html`` (images
-embedded, so the file can be mailed or archived alone) and ``report.md`` (images linked
-relative to the results directory).
+``write_report(RESULTS)`` (re)draws the curves and writes the tables as ``agvmarl plot`` does,
+then writes ``report.html`` (images embedded, so the file can be mailed or archived alone)
+and ``report.md`` (images linked relative to the results directory). The page's tables are
+rendered from the same :class:`~agvmarl.experiments.tables.Section` objects the table files
+are written from; the transfer table, made by ``agvmarl transfer``, is built from the cells of
+``tables/transfer.csv``.
 """
 
 from __future__ import annotations
@@ -17,9 +20,14 @@ from typing import Any
 
 import yaml
 
-from agvmarl.experiments.plots import plot_results
-from agvmarl.experiments.runs import Run, find_runs, group_runs
+from agvmarl.experiments.plots import draw_curves, layout_bounds, result_sections
+from agvmarl.experiments.runs import Run, check_unique, find_runs, group_runs
+from agvmarl.experiments.tables import Section, Table, to_html, to_markdown, write_sections
+from agvmarl.experiments.transfer import read_transfer_csv, transfer_section
 from agvmarl.provenance import software_versions
+
+# The order of the tables on the page (by Section.name); any other comes after them.
+PAGE_ORDER = ("summary", "final", "transfer", "compare", "learning")
 
 
 def _config_summary(group: Sequence[Run]) -> tuple[dict[str, Any], dict[str, list[Any]]]:
@@ -43,42 +51,11 @@ def _states(runs: Sequence[Run]) -> dict[str, int]:
     return out
 
 
-def _md_table_to_html(md: str) -> str:
-    """The Markdown pipe tables (one or more, with text lines between them) that our table
-    writers produce, as HTML (no Markdown dependency)."""
-
-    def cells(line: str) -> list[str]:
-        return [c.strip() for c in line.strip().strip("|").split("|")]
-
-    def fmt(text: str) -> str:
-        text = html.escape(text)
-        if text.startswith("**") and text.endswith("**"):
-            return f"<b>{text[2:-2]}</b>"
-        return text
-
-    out: list[str] = []
-    block: list[str] = []
-
-    def flush() -> None:
-        if len(block) >= 2:  # header and separator, then the rows
-            out.append("<table class='t'><thead><tr>")
-            out.extend(f"<th>{fmt(c)}</th>" for c in cells(block[0]))
-            out.append("</tr></thead><tbody>")
-            for line in block[2:]:
-                out.append("<tr>" + "".join(f"<td>{fmt(c)}</td>" for c in cells(line)) + "</tr>")
-            out.append("</tbody></table>")
-        elif block:
-            out.append(f"<p>{html.escape(block[0])}</p>")
-        block.clear()
-
-    for line in (ln for ln in md.splitlines() if ln.strip()):
-        if line.startswith("|"):
-            block.append(line)
-            continue
-        flush()
-        out.append(f"<p class='note'>{fmt(line.strip())}</p>")
-    flush()
-    return "".join(out)
+def _page_order(sections: Sequence[Section]) -> list[Section]:
+    """The sections with something to show, in :data:`PAGE_ORDER` (others after them)."""
+    rank = {name: i for i, name in enumerate(PAGE_ORDER)}
+    shown = [s for s in sections if s.tables]
+    return sorted(shown, key=lambda s: rank.get(s.name, len(rank)))
 
 
 def _display_name(root: Path) -> str:
@@ -124,13 +101,25 @@ def write_report(
     final_window: int = 5,
     reference: str = "qmix-local",
 ) -> tuple[Path, Path]:
-    """Write the report of results directory ``root``; returns the HTML and Markdown paths."""
+    """Write the report of results directory ``root``; returns the HTML and Markdown paths.
+
+    Draws the curves into ``root/figures`` and writes the tables into ``root/tables`` as
+    :func:`~agvmarl.experiments.plots.plot_results` does, then renders the page from the
+    same sections.
+    """
     root = Path(root)
     runs = find_runs(root)
-    plot_results(root, smooth=smooth, final_window=final_window, reference=reference)
+    check_unique(runs)
     out_html = Path(out_html) if out_html else root / "report.html"
     out_md = Path(out_md) if out_md else root / "report.md"
     figures, tables = root / "figures", root / "tables"
+    bounds = layout_bounds(runs)
+    draw_curves(runs, figures, bounds, smooth=smooth)
+    sections = result_sections(runs, bounds, final_window=final_window, reference=reference)
+    write_sections(sections, tables)
+    transfer_csv = tables / "transfer.csv"
+    if transfer_csv.is_file():  # written by `agvmarl transfer RESULTS --out RESULTS/tables/…`
+        sections.append(transfer_section(read_transfer_csv(transfer_csv)))
     grouped = group_runs(runs)
     versions = software_versions()
     manifest_path = root / "sweep.yaml"
@@ -190,40 +179,16 @@ def write_report(
                 "",
             ]
 
-    glance = tables / "summary.md"
-    if glance.is_file():  # written by plot_results beside final.md
-        summary_md = glance.read_text()
-        h.append("<h2>At a glance</h2>" + _md_table_to_html(summary_md))
-        md += ["## At a glance", "", summary_md]
-    table_md = (tables / "final.md").read_text()
-    h.append(
-        "<h2>Final performance</h2>"
-        + _md_table_to_html(table_md)
-        + f"<p class='note'>Also as <a href='{html.escape(_link(tables / 'final.csv', out_html))}'>"
-        "tables/final.csv</a> "
-        "(all metrics, with sd and n).</p>"
-    )
-    md += ["## Final performance", "", table_md, "All metrics: `tables/final.csv`.", ""]
-
-    transfer = tables / "transfer.md"
-    if transfer.is_file():  # written by `agvmarl transfer RESULTS --out RESULTS/tables/…`
-        transfer_md = transfer.read_text()
-        h.append("<h2>Transfer to other layouts</h2>" + _md_table_to_html(transfer_md))
-        md += ["## Transfer to other layouts", "", transfer_md]
-
-    compare = tables / "compare.md"
-    if compare.is_file():
-        compare_md = compare.read_text()
-        title = f"Against {reference}"
-        h.append(f"<h2>{html.escape(title)}</h2>" + _md_table_to_html(compare_md))
-        md += [f"## {title}", "", compare_md]
-
-    learning = tables / "learning.md"
-    if learning.is_file():
-        learning_md = learning.read_text()
-        title = "Learning speed and steadiness"
-        h.append(f"<h2>{title}</h2>" + _md_table_to_html(learning_md))
-        md += [f"## {title}", "", learning_md]
+    for section in _page_order(sections):
+        h.append(f"<h2>{html.escape(section.heading)}</h2>" + to_html(section.tables))
+        md += [f"## {section.heading}", "", to_markdown(section.tables)]
+        if section.name == "final":
+            link = html.escape(_link(tables / "final.csv", out_html))
+            h[-1] += (
+                f"<p class='note'>Also as <a href='{link}'>tables/final.csv</a> "
+                "(all metrics, with sd and n).</p>"
+            )
+            md += ["All metrics: `tables/final.csv`.", ""]
 
     heatmaps = sorted(figures.glob("heatmap*.png"))
     if heatmaps:
@@ -278,12 +243,9 @@ def write_report(
                 "",
             ]
 
-    h.append("<h2>Software</h2><table class='t'>")
-    md += ["## Software", "", "| package | version |", "|---|---|"]
-    for name, version in versions.items():
-        h.append(f"<tr><td>{html.escape(name)}</td><td>{html.escape(version)}</td></tr>")
-        md.append(f"| {name} | {version} |")
-    h.append("</table>")
+    software = Table(("package", "version"), tuple(versions.items()))
+    h.append("<h2>Software</h2>" + to_html(software))
+    md += ["## Software", "", to_markdown(software).rstrip("\n")]
     recorded = {
         str(r.path.relative_to(root)): r.config["versions"]
         for r in runs

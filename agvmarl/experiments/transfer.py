@@ -19,7 +19,7 @@ from __future__ import annotations
 import csv
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from agvmarl.config import HELD_OUT_SEED
@@ -36,6 +36,7 @@ from agvmarl.experiments.runs import (
 )
 from agvmarl.experiments.sources import Source, from_planner, from_run
 from agvmarl.experiments.stats import summarize
+from agvmarl.experiments.tables import Bold, Section, Table, Value
 from agvmarl.policy import run_episodes
 from agvmarl.sim.layout import load_layout
 
@@ -163,22 +164,18 @@ def _targets(cells: Sequence[Cell]) -> list[str]:
     return list(dict.fromkeys(c.evaluated_on for c in cells))
 
 
-def transfer_markdown(cells: Sequence[Cell], metrics: Sequence[str] = TRANSFER_METRICS) -> str:
-    """One Markdown table per metric: rows (algorithm, trained on), columns target layouts;
-    learners as mean ± 95 % CI over runs, in-domain cells in bold."""
+def transfer_section(cells: Sequence[Cell], metrics: Sequence[str] = TRANSFER_METRICS) -> Section:
+    """``transfer.md``: one table per metric, rows (algorithm, trained on), columns target
+    layouts, learners as mean ± 95 % CI over runs, in-domain cells in bold;
+    ``transfer.csv``: every cell, all metrics (means over episodes)."""
     targets = _targets(cells)
     episodes = sorted({c.episodes for c in cells})
-    out: list[str] = []
+    tables = []
     for metric in metrics:
-        out += [
-            f"**{METRIC_LABELS.get(metric, metric)}**",
-            "",
-            "| algorithm | trained on | runs | " + " | ".join(targets) + " |",
-            "|---|---|--:|" + "--:|" * len(targets),
-        ]
+        shown: list[tuple[Value, ...]] = []
         for (algo, trained_on), by_target in _groups(cells).items():
             n = max(len(v) for v in by_target.values())
-            row = [algo, trained_on or "–", str(n)]
+            row: list[Value] = [algo, trained_on or "–", str(n)]
             for target in targets:
                 group = by_target.get(target, [])
                 s = summarize([c.metrics.get(metric, math.nan) for c in group])
@@ -188,34 +185,29 @@ def transfer_markdown(cells: Sequence[Cell], metrics: Sequence[str] = TRANSFER_M
                 text = f"{s.mean:.2f}" + (
                     f" ± {s.half_width:.2f}" if math.isfinite(s.half_width) else ""
                 )
-                row.append(f"**{text}**" if trained_on == target else text)
-            out.append("| " + " | ".join(row) + " |")
-        out.append("")
-    out.append(
+                row.append(Bold(text) if trained_on == target else text)
+            shown.append(tuple(row))
+        head = ("algorithm", "trained on", "runs", *targets)
+        tables.append(Table(head, tuple(shown), title=METRIC_LABELS.get(metric, metric)))
+    explained = (
         f"Each run plays the same {'/'.join(map(str, episodes))} seeded greedy episodes on "
         "every layout; a run's value is its mean over them, a row's the mean ± 95 % "
         "Student-t half width over its runs (seeds). Bold: the layout it was trained on. "
         "Planners (no training) play the same episodes."
     )
-    return "\n".join(out) + "\n"
-
-
-def _row(cell: Cell, keys: Sequence[str]) -> list[object]:
-    values = [cell.metrics.get(k, math.nan) for k in keys]
-    steps = "" if cell.steps is None else cell.steps
-    head = [cell.algo, cell.trained_on, cell.evaluated_on, cell.source, cell.episodes]
-    return [*head, cell.first_seed, steps] + ["" if not math.isfinite(v) else v for v in values]
-
-
-def write_transfer_csv(cells: Sequence[Cell], path: str | Path) -> Path:
-    """Every (source, target) cell as a CSV row, all metrics (means over episodes)."""
-    path = Path(path)
+    if tables:  # the note closes the last table
+        tables[-1] = replace(tables[-1], notes=(explained,))
     keys = list(dict.fromkeys(k for c in cells for k in c.metrics))
-    with path.open("w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow([*CSV_KEYS, *keys])
-        writer.writerows(_row(c, keys) for c in cells)
-    return path
+    data = Table((*CSV_KEYS, *keys), tuple(tuple(_row(c, keys)) for c in cells))
+    return Section("transfer", "Transfer to other layouts", tuple(tables), data)
+
+
+def _row(cell: Cell, keys: Sequence[str]) -> list[Value]:
+    """A cell as a CSV line: :data:`CSV_KEYS`, then the metrics ``keys`` (NaN: empty)."""
+    values = [cell.metrics.get(k, math.nan) for k in keys]
+    steps: Value = "" if cell.steps is None else cell.steps
+    head: list[Value] = [cell.algo, cell.trained_on, cell.evaluated_on, cell.source, cell.episodes]
+    return [*head, cell.first_seed, steps] + ["" if not math.isfinite(v) else v for v in values]
 
 
 def append_transfer_csv(cell: Cell, path: str | Path) -> None:
@@ -236,7 +228,7 @@ def append_transfer_csv(cell: Cell, path: str | Path) -> None:
 
 
 def read_transfer_csv(path: str | Path) -> list[Cell]:
-    """The cells of a CSV written by :func:`write_transfer_csv` or
+    """The cells of a CSV written from :func:`transfer_section` or by
     :func:`append_transfer_csv`; AgvmarlError naming the file (and line) if it is not one."""
     path = Path(path)
     with path.open(newline="") as fh:

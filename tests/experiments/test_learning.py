@@ -8,6 +8,7 @@ import pytest
 from agvmarl.errors import AgvmarlError
 from agvmarl.experiments import learning, plots
 from agvmarl.experiments.runs import find_runs, read_run
+from agvmarl.experiments.tables import to_markdown
 
 from .conftest import write_run
 
@@ -85,7 +86,7 @@ def test_the_table_summarises_seeds_and_leaves_out_planners(tmp_path):
     # late sd 2 and 20: mean 11, sd 12.728, half width t(0.975, 1) 12.706 * 12.728 / sqrt 2.
     assert row.steadiness.mean == pytest.approx(11.0)
     assert row.steadiness.half_width == pytest.approx(12.7062 * 12.7279 / math.sqrt(2), rel=1e-4)
-    md = learning.learning_markdown(rows)
+    md = to_markdown(learning.learning_section(rows).tables)
     assert (
         "| small | iql | 0, 1 | 80 ± 0 | 80, 80 | 11.00 ± 114.36 | 2.00, 20.00 | 10.0, 100.0 |"
         in md
@@ -134,7 +135,7 @@ def test_runs_paired_by_seed_against_the_reference(tmp_path):
     assert (vdn.steadier.reference_better, vdn.steadier.other_better) == (0, 0)
     assert math.isnan(vdn.steadier.p_value)
     assert learning.paired_table(rows, "qmix") == []  # no runs of the reference
-    md = learning.learning_markdown(rows, paired=learning.paired_table(rows))
+    md = to_markdown(learning.learning_section(rows, paired=learning.paired_table(rows)).tables)
     assert "| small | iql | 2 | 1 : 0 | 1 | 1 : 0 | 1 |" in md
     assert "| small | vdn | 1 | 1 : 0 | 1 | 0 : 0 | – |" in md
 
@@ -166,7 +167,7 @@ def test_pairs_without_a_late_sd_drop_out_and_runs_without_a_gain_tie(tmp_path):
     assert (iql.faster.pairs, iql.faster.reference_better, iql.faster.other_better) == (3, 1, 0)
     assert (iql.steadier.pairs, iql.steadier.reference_better) == (2, 1)
     assert iql.steadier.other_better == 0
-    md = learning.learning_markdown(rows, paired=[iql])
+    md = to_markdown(learning.learning_section(rows, paired=[iql]).tables)
     assert "| small | iql | 3 | 1 : 0 | 1 | 1 : 0 (of 2) | 1 |" in md
 
 

@@ -8,6 +8,7 @@ from PIL import Image
 
 from agvmarl.experiments import plots
 from agvmarl.experiments.runs import find_runs, group_runs, read_run
+from agvmarl.experiments.tables import to_markdown
 
 from .conftest import write_run
 
@@ -233,7 +234,7 @@ def test_summary_puts_the_layouts_side_by_side(tmp_path):
         [{"training_step": 0, "deliveries": 30.0, "avg_path_length": 7.5}],
     )
     rows = plots.final_table(find_runs(tmp_path))
-    md = plots.summary_markdown(rows, {"small": 99.25})
+    md = to_markdown(plots.summary_section(rows, {"small": 99.25}).tables)
     lines = md.strip().splitlines()
     assert lines[0].startswith("| final (mean ± 95 % CI over runs) | small: runs |")
     assert "| large: runs |" in lines[0]

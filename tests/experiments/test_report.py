@@ -94,7 +94,8 @@ def test_two_grids_in_one_folder_are_refused(results_dir, tmp_path, capsys):
 
 
 def test_report_shows_a_transfer_table_when_there_is_one(results_dir, tmp_path):
-    from agvmarl.experiments.transfer import Cell, transfer_markdown
+    from agvmarl.experiments.tables import write_section
+    from agvmarl.experiments.transfer import Cell, transfer_section
 
     root = tmp_path / "res"
     shutil.copytree(results_dir, root)
@@ -102,8 +103,7 @@ def test_report_shows_a_transfer_table_when_there_is_one(results_dir, tmp_path):
         Cell("iql", "small", target, f"run{seed}", 2, {"deliveries": d, "avg_path_length": 9.0})
         for seed, (target, d) in enumerate([("small", 10.0), ("large", 7.0), ("small", 12.0)])
     ]
-    (root / "tables").mkdir(exist_ok=True)
-    (root / "tables" / "transfer.md").write_text(transfer_markdown(cells))
+    write_section(transfer_section(cells), root / "tables" / "transfer.md")  # and its CSV
     html_path, md_path = write_report(root)
     page = html_path.read_text()
     assert "<h2>Transfer to other layouts</h2>" in page

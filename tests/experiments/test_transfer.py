@@ -10,6 +10,7 @@ from agvmarl.config import HELD_OUT_SEED
 from agvmarl.errors import AgvmarlError
 from agvmarl.experiments import transfer
 from agvmarl.experiments.sources import from_run
+from agvmarl.experiments.tables import to_markdown, write_section
 from agvmarl.learn.api import train
 from agvmarl.policy import run_episodes
 from agvmarl.sim.config import WarehouseConfig
@@ -56,11 +57,11 @@ def test_every_run_plays_every_layout_the_same_episodes(results):
     assert cells[1].metrics == pytest.approx(direct.mean(), nan_ok=True)
     assert cells[-1].metrics["deliveries"] > 0  # long enough for the planner to deliver
     assert all(c.metrics["collisions"] == 0 for c in cells)
-    md = transfer.transfer_markdown(cells)
+    md = to_markdown(transfer.transfer_section(cells).tables)
     assert "| algorithm | trained on | runs | small | other |" in md
     assert "| qmix | small | 2 | **" in md  # in-domain in bold, 2 seeds with a CI
     assert "| planner:greedy | – | 1 |" in md
-    path = transfer.write_transfer_csv(cells, root / "t.csv")
+    _, path = write_section(transfer.transfer_section(cells), root / "t.md")
     with path.open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 6 and rows[1]["evaluated_on"] == "other"
@@ -110,7 +111,7 @@ def test_cells_round_trip_through_the_csv_and_resume_where_they_stopped(results,
     runs = transfer.learner_runs([root])
     args = (runs, ["small", str(other)], ["greedy"])
     full = transfer.evaluate_transfer(*args, episodes=1, steps=20)
-    path = transfer.write_transfer_csv(full, tmp_path / "t.csv")
+    _, path = write_section(transfer.transfer_section(full), tmp_path / "t.md")
     back = transfer.read_transfer_csv(path)
     assert [(c.source, c.evaluated_on, c.first_seed, c.steps) for c in back] == [
         (c.source, c.evaluated_on, HELD_OUT_SEED, 20) for c in full
