@@ -1,4 +1,8 @@
-"""Learning curves (the paper's Fig. 4) and the table of final performance, from run dirs.
+"""Learning curves (the paper's Fig. 4) and the tables of final performance, from run dirs.
+
+The tables (final, summary, compare; learning from :mod:`agvmarl.experiments.learning`) are
+built once as :class:`~agvmarl.experiments.tables.Section` rows by :func:`result_sections`;
+``agvmarl plot`` writes them as Markdown and CSV, the report renders the same rows.
 
 Per layout and algorithm, each metric is averaged over seeds at every training step, with a
 95 % Student-t confidence band over seeds. Runs whose evaluation grids differ are aligned on
@@ -714,11 +718,36 @@ def plot_results(
     :func:`result_sections`. Returns the files written.
     """
     root = Path(root)
-    runs = find_runs(root)
+    written, _ = draw_and_tabulate(
+        find_runs(root),
+        out_dir or root / "figures",
+        tables_dir or root / "tables",
+        metrics,
+        formats,
+        smooth,
+        confidence,
+        final_window,
+        reference,
+    )
+    return written
+
+
+def draw_and_tabulate(
+    runs: Sequence[Run],
+    figures_dir: str | Path,
+    tables_dir: str | Path,
+    metrics: Sequence[str] = PAPER_METRICS,
+    formats: Sequence[str] = ("png", "svg"),
+    smooth: int = 1,
+    confidence: float = 0.95,
+    final_window: int = 5,
+    reference: str = "qmix-local",
+) -> tuple[list[Path], list[Section]]:
+    """What :func:`plot_results` writes, from runs already read: the files written, and the
+    sections the tables were written from (for a page to render, instead of reading the
+    files back). AgvmarlError if two runs share a layout, algorithm and seed."""
     check_unique(runs)
     bounds = layout_bounds(runs)
-    written = draw_curves(
-        runs, out_dir or root / "figures", bounds, metrics, formats, smooth, confidence
-    )
+    written = draw_curves(runs, figures_dir, bounds, metrics, formats, smooth, confidence)
     sections = result_sections(runs, bounds, metrics, final_window, confidence, reference)
-    return written + write_sections(sections, tables_dir or root / "tables")
+    return written + write_sections(sections, tables_dir), sections

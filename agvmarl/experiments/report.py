@@ -20,9 +20,9 @@ from typing import Any
 
 import yaml
 
-from agvmarl.experiments.plots import draw_curves, layout_bounds, result_sections
-from agvmarl.experiments.runs import Run, check_unique, find_runs, group_runs
-from agvmarl.experiments.tables import Section, Table, to_html, to_markdown, write_sections
+from agvmarl.experiments.plots import draw_and_tabulate
+from agvmarl.experiments.runs import Run, find_runs, group_runs
+from agvmarl.experiments.tables import Section, Table, to_html, to_markdown
 from agvmarl.experiments.transfer import read_transfer_csv, transfer_section
 from agvmarl.provenance import software_versions
 
@@ -104,19 +104,17 @@ def write_report(
     """Write the report of results directory ``root``; returns the HTML and Markdown paths.
 
     Draws the curves into ``root/figures`` and writes the tables into ``root/tables`` as
-    :func:`~agvmarl.experiments.plots.plot_results` does, then renders the page from the
-    same sections.
+    :func:`~agvmarl.experiments.plots.plot_results` does, then renders the page's tables
+    from the sections those files were written from.
     """
     root = Path(root)
     runs = find_runs(root)
-    check_unique(runs)
     out_html = Path(out_html) if out_html else root / "report.html"
     out_md = Path(out_md) if out_md else root / "report.md"
     figures, tables = root / "figures", root / "tables"
-    bounds = layout_bounds(runs)
-    draw_curves(runs, figures, bounds, smooth=smooth)
-    sections = result_sections(runs, bounds, final_window=final_window, reference=reference)
-    write_sections(sections, tables)
+    _, sections = draw_and_tabulate(
+        runs, figures, tables, smooth=smooth, final_window=final_window, reference=reference
+    )
     transfer_csv = tables / "transfer.csv"
     if transfer_csv.is_file():  # written by `agvmarl transfer RESULTS --out RESULTS/tables/…`
         sections.append(transfer_section(read_transfer_csv(transfer_csv)))
