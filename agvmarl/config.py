@@ -25,13 +25,8 @@ T = TypeVar("T")
 
 
 # numpy seeds any integer >= 0; int64 keeps seeds storable everywhere (arrays, CSV, YAML).
+# (How runs map their seeds to episode seeds: agvmarl.rundir.)
 MAX_SEED = 2**63 - 1
-# A learner run's seed: its episode seeds are seed * 10**7 + k, which must stay <= MAX_SEED.
-MAX_RUN_SEED = 2**31 - 1
-# First episode seed of heat maps, replays and transfer tables: above the episodes that
-# learner runs of seed 0 … 98 train and evaluate on (run seed K uses K·10⁷ + 0, 1, …;
-# docs/learners.md), so a trained run is shown episodes it has never seen, every run the same.
-HELD_OUT_SEED = 999_000_000
 
 
 def is_integer(value: Any) -> bool:

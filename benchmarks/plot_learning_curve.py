@@ -21,8 +21,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
-from agvmarl.policy import RandomPolicy, run_episodes  # noqa: E402
 from agvmarl.sim.config import WarehouseConfig  # noqa: E402
+from agvmarl.sim.episodes import RandomPolicy, evaluate  # noqa: E402
 
 METRICS = (
     ("deliveries", "deliveries / episode"),
@@ -56,9 +56,9 @@ def main() -> None:
     labels = args.labels or [r.name for r in args.runs]
     cfg = yaml.safe_load((args.runs[0] / "config.yaml").read_text())
     env = WarehouseConfig(**cfg.get("env", {}))
-    rnd = run_episodes(
+    rnd = evaluate(
         RandomPolicy(0), cfg["layout"], args.random_episodes, seed=99_000, config=env
-    ).mean()
+    ).mean
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     for run, label in zip(args.runs, labels, strict=True):
         m = read(run)

@@ -12,8 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from agvmarl.cli import add_overrides_argument, seed_type
-from agvmarl.config import HELD_OUT_SEED
 from agvmarl.errors import AgvmarlError, ConfigError
+from agvmarl.rundir import HELD_OUT_SEED, files
 
 DEFAULT_ALGOS = "qmix-local,qmix,vdn,iql"
 
@@ -368,7 +368,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         out / "runs" / layout / algo_dirname(a) / f"seed{seeds[0]}" for a in ("qmix-local", "iql")
     ]
     try:
-        chosen = [sources.from_run(p) for p in pick if (p / "config.yaml").is_file()]
+        chosen = [sources.from_run(p) for p in pick if files(p).config.is_file()]
         if chosen:
             fig, _ = heatmap.heatmaps(chosen, out / "figures" / f"heatmap_{layout}.png")
             print(f"wrote {fig}")

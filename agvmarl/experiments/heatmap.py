@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from agvmarl.config import HELD_OUT_SEED
 from agvmarl.experiments.sources import Source
-from agvmarl.policy import run_episodes
+from agvmarl.rundir import HELD_OUT_SEED
+from agvmarl.sim.episodes import evaluate
 from agvmarl.sim.layout import CHARGER, EMPTY_STORAGE, PICKER, PSE, SHELF, WALL, Layout
 
 
@@ -37,9 +37,10 @@ def collect(
 ) -> VisitMap:
     """Run ``episodes`` greedy episodes (seeds ``seed…``) of ``source`` and sum the visits."""
     config = source.with_steps(steps)
-    results = run_episodes(source.policy, source.layout, episodes, seed, config)
+    results = evaluate(source.policy, source.layout, episodes, seed, config)
+    assert results.visits is not None  # a warehouse counts its visits
     return VisitMap(
-        source.label, source.layout, results.visits, episodes, config.max_steps, results.mean()
+        source.label, source.layout, results.visits, episodes, config.max_steps, results.mean
     )
 
 

@@ -40,7 +40,7 @@ from agvmarl.experiments.runs import (
     warehouse_config,
 )
 from agvmarl.experiments.stats import Difference, Summary, summarize, t_ppf, welch_difference
-from agvmarl.policy import METRIC_COLUMNS
+from agvmarl.rundir import METRIC_COLUMNS
 
 # Okabe–Ito colours (colour-blind safe); the paper's algorithm gets the strongest one and
 # keeps its colour whatever else is plotted.

@@ -14,10 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from agvmarl.config import HELD_OUT_SEED
 from agvmarl.experiments.sources import Source
-from agvmarl.policy import METRIC_COLUMNS, run_episodes
-from agvmarl.sim.core import STATUS_NAMES
+from agvmarl.rundir import HELD_OUT_SEED
+from agvmarl.sim.core import SCALAR_METRICS, STATUS_NAMES
+from agvmarl.sim.episodes import evaluate
 from agvmarl.sim.layout import CODE_TO_CHAR, DIRECTIONS, Layout
 
 STATUS_COLOURS = {
@@ -37,7 +37,6 @@ CELL_COLOURS = {
     "P": "#2ca25f",
 }
 SHELF_COLOUR = "#a6761d"
-METRIC_ORDER = METRIC_COLUMNS[3:]  # the SPEC §7 scalars, after the run bookkeeping columns
 
 
 @dataclass
@@ -54,7 +53,7 @@ class Replay:
 def record(source: Source, seed: int = HELD_OUT_SEED, steps: int | None = 500) -> Replay:
     """Play one greedy episode of ``source`` with ``seed`` and keep every step's snapshot."""
     config = source.with_steps(steps)
-    results = run_episodes(source.policy, source.layout, 1, seed, config, record=True)
+    results = evaluate(source.policy, source.layout, 1, seed, config, record=True)
     return Replay(source.label, source.layout, results.frames, seed, config.max_steps)
 
 
@@ -102,7 +101,7 @@ def compact(replay: Replay) -> dict[str, Any]:
         "status_colours": [STATUS_COLOURS[s] for s in STATUS_NAMES],
         "cell_colours": CELL_COLOURS,
         "shelf_colour": SHELF_COLOUR,
-        "metric_order": list(METRIC_ORDER),
+        "metric_order": list(SCALAR_METRICS),
         "frames": frames,
     }
 

@@ -1,15 +1,13 @@
 """Reading run directories and results directories (docs/ARCHITECTURE.md, "Run directories").
 
-A *run directory* holds ``config.yaml`` (keys include ``algo`` or ``planner``, ``layout``,
-``seed``), ``metrics.csv`` (one row per evaluation) and ``status.json``. A *results directory*
-is any folder with run directories below it; ``agvmarl sweep`` lays them out as
-``RESULTS/runs/<layout>/<algo>/seed<k>/``.
+A *run directory* (:mod:`agvmarl.rundir`) holds ``config.yaml`` (keys include ``algo`` or
+``planner``, ``layout``, ``seed``), ``metrics.csv`` (one row per evaluation) and
+``status.json``. A *results directory* is any folder with run directories below it;
+``agvmarl sweep`` lays them out as ``RESULTS/runs/<layout>/<algo>/seed<k>/``.
 """
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -19,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from agvmarl.config import from_mapping, load_yaml_mapping
+from agvmarl import rundir
+from agvmarl.config import from_mapping
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.sim.config import WarehouseConfig
 
@@ -66,7 +65,8 @@ class Run:
         algo: the learner's algorithm, or ``planner:NAME`` for a planner baseline.
         layout: the layout name (a file path's stem for custom layouts).
         seed: the run's seed, or None if the config has none.
-        status: ``status.json`` parsed (empty when missing; see :func:`read_status`).
+        status: ``status.json`` parsed (empty when missing; see
+            :func:`agvmarl.rundir.read_status`).
         metrics: column name → float array, one value per evaluation row.
     """
 
@@ -89,7 +89,7 @@ class Run:
     @property
     def unfinished(self) -> bool:
         """Still training or stopped early: its last evaluations are not final performance."""
-        return self.state in UNFINISHED_STATES
+        return self.state in rundir.UNFINISHED_STATES
 
     @property
     def n_evals(self) -> int:
@@ -111,89 +111,6 @@ def final_values(run: Run, metric: str, window: int = 5) -> float:
     return float(tail.mean()) if tail.size else math.nan
 
 
-def read_status(run_dir: str | Path) -> dict[str, Any]:
-    """``status.json`` of a run directory; ``{}`` if it is missing.
-
-    One that is there but cannot be read, or is not a JSON object, reads as
-    ``{"state": "unreadable", "problem": "<path>: <why>"}``: such a run may or may not have
-    finished, so it is left out of tables (and named) rather than taken as final. Trainers
-    write the file atomically, so this is damage, not a run caught mid-write.
-    """
-    path = Path(run_dir) / "status.json"
-    if not path.exists():
-        return {}
-    try:
-        data = json.loads(path.read_text())
-    except OSError as exc:
-        why = exc.strerror or type(exc).__name__
-    except (UnicodeDecodeError, ValueError):
-        why = "not valid JSON"
-    else:
-        if isinstance(data, dict):
-            return data
-        why = f"not a JSON object ({type(data).__name__})"
-    return {"state": "unreadable", "problem": f"{path}: {why}"}
-
-
-def read_config(run_dir: str | Path) -> dict[str, Any]:
-    """``config.yaml`` of a run directory; AgvmarlError if it is missing or not a mapping."""
-    path = Path(run_dir) / "config.yaml"
-    if not path.is_file():
-        raise AgvmarlError(f"{run_dir}: not a run directory (no config.yaml)")
-    data = load_yaml_mapping(path)
-    return data
-
-
-def _to_float(text: str) -> float:
-    """A metrics cell as a float: empty is NaN; ValueError if it is not a number."""
-    text = text.strip()
-    return float(text) if text else math.nan
-
-
-def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
-    """Columns of a ``metrics.csv`` as float arrays (empty cells and ``nan`` become NaN; any
-    other cell that is not a number is an AgvmarlError naming its line and column).
-
-    Rows are sorted by ``training_step`` and a repeated step keeps its last row, so a run that
-    was resumed and re-evaluated a step does not count it twice.
-    """
-    path = Path(path)
-    try:
-        with path.open(newline="") as fh:
-            reader = csv.DictReader(fh)
-            if reader.fieldnames is None:
-                return {}
-            if "training_step" not in reader.fieldnames:
-                raise AgvmarlError(f"{path}: no training_step column")
-            rows = list(reader)
-    except OSError as exc:
-        raise AgvmarlError(f"{path}: cannot read ({exc.strerror})") from exc
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise AgvmarlError(f"{path}: not a text CSV file ({type(exc).__name__})") from None
-    columns: dict[str, np.ndarray] = {}
-    for name in reader.fieldnames:
-        values = np.empty(len(rows))
-        for i, row in enumerate(rows):
-            cell = row.get(name) or ""
-            try:
-                values[i] = _to_float(cell)
-            except ValueError:
-                raise AgvmarlError(
-                    f"{path}: line {i + 2}, column {name}: {cell!r} is not a number"
-                ) from None
-        columns[name] = values
-    steps = columns["training_step"]
-    keep = np.isfinite(steps)
-    if not keep.all():
-        columns = {k: v[keep] for k, v in columns.items()}
-        steps = columns["training_step"]
-    # Last occurrence of each step wins; then sort by step.
-    _, last_rev = np.unique(steps[::-1], return_index=True)
-    idx = np.sort(steps.size - 1 - last_rev)
-    idx = idx[np.argsort(steps[idx], kind="stable")]
-    return {k: v[idx] for k, v in columns.items()}
-
-
 def layout_name(value: Any) -> str:
     """How a layout is named in tables and figures: a built-in name, or a file's stem."""
     text = str(value)
@@ -213,7 +130,7 @@ def algo_label(config: Mapping[str, Any]) -> str | None:
 def read_run(run_dir: str | Path) -> Run:
     """Read one run directory; AgvmarlError when it is not one."""
     run_dir = Path(run_dir)
-    config = read_config(run_dir)
+    config = rundir.read_config(run_dir)
     # Fall back on the sweep's folder names runs/<layout>/<algo>/seed<k> for missing keys.
     parts = run_dir.resolve().parts
     algo = algo_label(config)
@@ -229,15 +146,15 @@ def read_run(run_dir: str | Path) -> Run:
         seed = int(parts[-1][4:])
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
         raise AgvmarlError(f"{run_dir}/config.yaml: seed must be an integer, got {seed!r}")
-    metrics_path = run_dir / "metrics.csv"
-    metrics = read_metrics(metrics_path) if metrics_path.is_file() else {}
+    metrics_path = rundir.files(run_dir).metrics
+    metrics = rundir.read_metrics(metrics_path) if metrics_path.is_file() else {}
     return Run(
         run_dir,
         config,
         algo,
         layout_name(layout),
         None if seed is None else int(seed),
-        read_status(run_dir),
+        rundir.read_status(run_dir),
         metrics,
     )
 
@@ -254,7 +171,7 @@ def find_runs(root: str | Path) -> list[Run]:
         raise AgvmarlError(f"{root}: {what}")
     found: list[Run] = []
     for dirpath, dirnames, filenames in os.walk(root):
-        if "config.yaml" in filenames and "metrics.csv" in filenames:
+        if rundir.CONFIG_FILE in filenames and rundir.METRICS_FILE in filenames:
             found.append(read_run(dirpath))
             dirnames[:] = []  # a run directory's own sub-folders (checkpoints, tb) hold no runs
             continue
@@ -334,16 +251,11 @@ def warehouse_config(config: Mapping[str, Any]) -> WarehouseConfig:
         raise ConfigError(f"warehouse options of the run: {exc}") from exc
 
 
-# What of a run directory is kept in a repository: small text files, no checkpoints.
-UNFINISHED_STATES = ("running", "interrupted", "unreadable")
-KEPT_FILES = ("config.yaml", "metrics.csv", "status.json")
-
-
 def collect_runs(
     source: str | Path, dest: str | Path, include_unfinished: bool = False, force: bool = False
 ) -> list[tuple[Run, str]]:
-    """Copy the small files (:data:`KEPT_FILES`) of each run under ``source`` into
-    ``dest/runs/<layout>/<algo>/seed<k>/``, so figures can be rebuilt from ``dest`` alone.
+    """Copy the small files (:data:`agvmarl.rundir.KEPT_FILES`) of each run under ``source``
+    into ``dest/runs/<layout>/<algo>/seed<k>/``, so figures can be rebuilt from ``dest`` alone.
 
     Only finished runs are copied unless ``include_unfinished``. A run already in ``dest``
     with other contents is left alone unless ``force``. Returns ``(run, action)`` pairs,
@@ -358,8 +270,8 @@ def collect_runs(
         raise AgvmarlError(f"collect: {dest} lies inside {source}; collect into another folder")
     out: list[tuple[Run, str]] = []
     for run in find_runs(source):
-        if run.state == "unreadable":  # not even --unfinished copies a damaged file
-            out.append((run, "unreadable"))
+        if run.state == rundir.UNREADABLE:  # not even --unfinished copies a damaged file
+            out.append((run, rundir.UNREADABLE))
             continue
         if run.state != "finished" and not include_unfinished:
             out.append((run, "unfinished"))
@@ -370,7 +282,7 @@ def collect_runs(
         if target.resolve() == run.path.resolve():
             out.append((run, "same"))
             continue
-        present = [name for name in KEPT_FILES if (run.path / name).is_file()]
+        present = [name for name in rundir.KEPT_FILES if (run.path / name).is_file()]
         same = all(
             (target / name).is_file()
             and (target / name).read_bytes() == (run.path / name).read_bytes()

@@ -1,4 +1,5 @@
-"""What heat maps and replays run: a run directory's policy, a planner, or random actions."""
+"""What heat maps, replays and transfer tables run: a run directory's policy
+(:func:`load_policy`), a planner, or random actions."""
 
 from __future__ import annotations
 
@@ -7,9 +8,10 @@ from pathlib import Path
 from typing import Any
 
 from agvmarl.errors import AgvmarlError
-from agvmarl.experiments.runs import algo_label, read_config, warehouse_config
-from agvmarl.policy import Policy, RandomPolicy
+from agvmarl.experiments.runs import algo_label, warehouse_config
+from agvmarl.rundir import read_config
 from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.episodes import Policy, RandomPolicy
 from agvmarl.sim.layout import Layout, load_layout
 
 
@@ -41,7 +43,7 @@ class Source:
 
 
 def from_run(run_dir: str | Path, device: str = "cpu") -> Source:
-    """The policy of a run directory via :func:`agvmarl.policy.load_policy`.
+    """The policy of a run directory via :func:`load_policy`.
 
     Synthetic run directories (``synthetic: true``, written by ``agvmarl sweep --synthetic``)
     have no policy; they are played by random valid actions and labelled so.
@@ -58,7 +60,7 @@ def from_run(run_dir: str | Path, device: str = "cpu") -> Source:
         note = "synthetic run: played by random valid actions"
         label += " [synthetic: random]"
     else:
-        policy = _load_policy(run_dir, device)
+        policy = load_policy(run_dir, device)
     layout = load_layout(_resolve_layout(layout_ref, run_dir))
     return Source(label, policy, layout, layout_ref, warehouse_config(cfg), run_dir, note)
 
@@ -70,11 +72,21 @@ def _resolve_layout(ref: str, run_dir: Path) -> str:
     return ref
 
 
-def _load_policy(run_dir: Path, device: str) -> Policy:
-    from agvmarl.policy import load_policy
+def load_policy(run_dir: str | Path, device: str = "cpu") -> Policy:
+    """The policy of a run directory: a trained learner, or a planner's baseline run.
 
+    A learner run gives its greedy network (:func:`agvmarl.learn.load_learned_policy`, on
+    ``device``); a planner run the planner with its ``planner_options``.
+    """
+    config = read_config(run_dir)
     try:
-        return load_policy(run_dir, device=device)
+        if "planner" in config:
+            from agvmarl.planners import make_planner
+
+            return make_planner(config["planner"], **config.get("planner_options", {}))
+        from agvmarl.learn.policy import load_learned_policy
+
+        return load_learned_policy(run_dir, device=device)
     except ImportError as exc:  # the learners or planners are not (fully) there yet
         missing = getattr(exc, "name", None) or "agvmarl.learn / agvmarl.planners"
         raise AgvmarlError(

@@ -29,9 +29,10 @@ from typing import Any
 
 import yaml
 
-from agvmarl.config import MAX_RUN_SEED, load_yaml_mapping, parse_override
+from agvmarl.config import load_yaml_mapping, parse_override
 from agvmarl.errors import AgvmarlError, ConfigError
-from agvmarl.experiments.runs import layout_name, read_status
+from agvmarl.experiments.runs import layout_name
+from agvmarl.rundir import MAX_RUN_SEED, files, read_status
 from agvmarl.sim.layout import load_layout
 
 LEARNER_ALGOS = ("qmix-local", "qmix", "vdn", "iql")
@@ -296,7 +297,7 @@ def run_state(run_dir: str | Path) -> str:
         return "finished"
     # "running" here means a run that died without saying so (or runs now elsewhere: the
     # per-run lock in run_one guards against that).
-    if state is not None or (run_dir / "config.yaml").is_file():
+    if state is not None or files(run_dir).config.is_file():
         return "resume"
     return "new"
 
@@ -448,7 +449,7 @@ def _never_checkpointed(spec: RunSpec, state: str) -> bool:
     ``train --resume`` refuses it (no checkpoint), a plain ``train`` its ``config.yaml``.
     Planners have no checkpoints: ``baseline`` simply runs again and rewrites its files.
     """
-    last = Path(spec.run_dir) / "checkpoints" / "last.pt"
+    last = files(spec.run_dir).last
     return not spec.is_planner and state == "resume" and not last.is_file()
 
 

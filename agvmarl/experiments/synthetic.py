@@ -7,8 +7,6 @@ says so in a banner; nothing here is a result.
 
 from __future__ import annotations
 
-import csv
-import json
 import time
 import zlib
 from collections.abc import Mapping, Sequence
@@ -16,10 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from agvmarl.experiments.runs import read_status
-from agvmarl.policy import METRIC_COLUMNS
+from agvmarl import rundir
 
 # How well each made-up algorithm ends up (fraction of the way from random to good), so the
 # curves look like the paper's ordering; unknown names get a middling value.
@@ -73,14 +69,13 @@ def write_synthetic_run(
     else:
         config.update(algo=algo, total_steps=total_steps, eval_every=eval_every)
     config.update(extra_config or {})
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
-    metrics_path = run_dir / "metrics.csv"
+    rundir.write_config(run_dir, config)
+    metrics_path = rundir.files(run_dir).metrics
     done = -1
     if metrics_path.is_file():
-        with metrics_path.open(newline="") as fh:
-            done_steps = [int(float(r["training_step"])) for r in csv.DictReader(fh)]
-        done = max(done_steps, default=-1)
-    status = read_status(run_dir)
+        done_steps = rundir.read_metrics(metrics_path).get("training_step", np.empty(0))
+        done = int(done_steps.max()) if done_steps.size else -1
+    status = rundir.read_status(run_dir)
     resumed = int(status.get("resumed", 0)) + (1 if done >= 0 else 0)
     all_steps = np.array([0]) if planner else np.arange(0, total_steps + 1, eval_every)
     if planner:
@@ -99,19 +94,13 @@ def write_synthetic_run(
     state = "finished"
     if stop_after is not None and todo.size > stop_after:
         todo, state = todo[:stop_after], "interrupted"
-    new_file = not metrics_path.is_file() or metrics_path.stat().st_size == 0
-    with metrics_path.open("a", newline="") as fh:
-        writer = csv.writer(fh)
-        if new_file:
-            writer.writerow(METRIC_COLUMNS)
-        for i in todo:
-            step = int(all_steps[i])
-            row = {"training_step": step, "env_steps": step * 8, "wall_time_s": step * 0.01}
-            row.update({k: float(v[i]) for k, v in curve.items()})
-            writer.writerow([row[c] for c in METRIC_COLUMNS])
-    (run_dir / "status.json").write_text(
-        json.dumps({"state": state, "resumed": resumed, "updated": time.time()})
-    )
+    rows = []
+    for i in todo:
+        step = int(all_steps[i])
+        row = {"training_step": step, "env_steps": step * 8, "wall_time_s": step * 0.01}
+        rows.append({**row, **{k: float(v[i]) for k, v in curve.items()}})
+    rundir.append_metrics(run_dir, rundir.METRIC_COLUMNS, rows)
+    rundir.write_status(run_dir, {"state": state, "resumed": resumed, "updated": time.time()})
     return state
 
 

@@ -22,7 +22,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from agvmarl.config import HELD_OUT_SEED
 from agvmarl.errors import AgvmarlError
 from agvmarl.experiments.runs import (
     METRIC_LABELS,
@@ -36,7 +35,8 @@ from agvmarl.experiments.runs import (
 )
 from agvmarl.experiments.sources import Source, from_planner, from_run
 from agvmarl.experiments.stats import summarize
-from agvmarl.policy import run_episodes
+from agvmarl.rundir import HELD_OUT_SEED
+from agvmarl.sim.episodes import evaluate
 from agvmarl.sim.layout import load_layout
 
 TRANSFER_METRICS = ("deliveries", "avg_path_length")
@@ -108,9 +108,9 @@ def evaluate_transfer(
 
     def play(source: Source, algo: str, trained_on: str, name: str) -> None:
         config = source.with_steps(steps)
-        results = run_episodes(source.policy, source.layout, episodes, seed, config)
+        results = evaluate(source.policy, source.layout, episodes, seed, config)
         target = layout_name(source.layout_ref)
-        cell = Cell(algo, trained_on, target, name, episodes, results.mean(), seed, steps)
+        cell = Cell(algo, trained_on, target, name, episodes, results.mean, seed, steps)
         cells.append(cell)
         if progress is not None:
             progress(cell)

@@ -3,7 +3,8 @@
 Modules: ``config`` (TrainConfig, presets), ``networks`` (agent network), ``mixers``
 (QMIX, VDN), ``buffer`` (episode replay), ``envs`` (the batched API, PettingZoo adapter),
 ``rollout`` (ε-greedy collection, greedy evaluation), ``learner`` (the loss), ``trainer``
-(the loop and run directory), ``api`` (``train``, ``Run``), ``cli`` (``agvmarl train|eval``).
+(the loop and run directory), ``api`` (``train``, ``TrainedRun``), ``cli``
+(``agvmarl train|eval``).
 
 The names below are loaded on first use so that ``import agvmarl.learn`` stays cheap.
 """
@@ -13,13 +14,20 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__all__ = ["LearnedPolicy", "Run", "TrainConfig", "load_policy", "load_run", "train"]
+__all__ = [
+    "LearnedPolicy",
+    "TrainConfig",
+    "TrainedRun",
+    "load_learned_policy",
+    "load_run",
+    "train",
+]
 
 _LAZY = {
     "train": "agvmarl.learn.api",
-    "Run": "agvmarl.learn.api",
+    "TrainedRun": "agvmarl.learn.api",
     "load_run": "agvmarl.learn.api",
-    "load_policy": "agvmarl.learn.policy",
+    "load_learned_policy": "agvmarl.learn.policy",
     "LearnedPolicy": "agvmarl.learn.policy",
     "TrainConfig": "agvmarl.learn.config",
 }

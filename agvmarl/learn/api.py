@@ -1,4 +1,4 @@
-"""Python API: ``agvmarl.train(env_fn, algo=..., config=..., out=...)`` and runs.
+"""Python API: ``agvmarl.train(env_fn, algo=..., config=..., out=...)`` and trained runs.
 
 Example::
 
@@ -14,35 +14,30 @@ flat vectors get an MLP encoder, image-shaped ones the CNN).
 from __future__ import annotations
 
 import copy
-import csv
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from agvmarl import rundir
 from agvmarl.config import check_count, check_seed, from_mapping, to_mapping
 from agvmarl.errors import ConfigError
 from agvmarl.learn.checkpoint import resolve_device
 from agvmarl.learn.config import TrainConfig, resolve_config
 from agvmarl.learn.envs import EnvSpec, env_factory
-from agvmarl.learn.policy import LearnedPolicy, load_model
-from agvmarl.learn.rollout import eval_seeds, greedy_episodes
-from agvmarl.learn.trainer import Trainer, mean_metrics
+from agvmarl.learn.policy import EVAL_MAX_STEPS, LearnedPolicy, load_model
+from agvmarl.learn.trainer import Trainer
+from agvmarl.sim.episodes import EvalResult, evaluate
 
 
-@dataclass
-class Evaluation:
-    """Per-episode metrics (one dict each) and their means."""
+class TrainedRun:
+    """A trained (or training) learner run directory with the environment it was trained on.
 
-    episodes: list[dict[str, float]]
-    mean: dict[str, float]
-
-
-class Run:
-    """A trained (or training) run directory with the environment it was trained on."""
+    (The experiment layer's :class:`agvmarl.experiments.runs.Run` is any run directory, read
+    as files: config, metrics, status.)
+    """
 
     def __init__(self, path: str | Path, env: EnvSpec | None = None, device: str = "cpu") -> None:
         self.path = Path(path)
@@ -61,18 +56,20 @@ class Run:
     @property
     def metrics(self) -> list[dict[str, float]]:
         """The rows of ``metrics.csv`` (one per evaluation during training)."""
-        path = self.path / "metrics.csv"
+        path = rundir.files(self.path).metrics
         if not path.exists():
             return []
-        with path.open(newline="") as f:
-            return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        columns = rundir.read_metrics(path)
+        n = len(columns.get("training_step", ()))
+        return [{k: float(v[i]) for k, v in columns.items()} for i in range(n)]
 
-    def on(self, layout: str, env_options: Mapping[str, Any] | None = None) -> Run:
+    def on(self, layout: str, env_options: Mapping[str, Any] | None = None) -> TrainedRun:
         """The same trained agents in another warehouse (zero-shot transfer).
 
         ``layout``: a built-in name or layout file; the run's warehouse options apply there
         too, updated by ``env_options``. The agent network is shared by all AGVs, so it drives
-        any number of them (not when trained with ``agent_id``). Returns a new :class:`Run`.
+        any number of them (not when trained with ``agent_id``). Returns a new
+        :class:`TrainedRun`.
         """
         if not self.env.warehouse:
             raise ConfigError(f"{self.path} was trained on a custom environment, not a layout")
@@ -89,7 +86,7 @@ class Run:
     def policy(self) -> LearnedPolicy:
         return LearnedPolicy(self.agent, name=self.config.algo, device=self.device)
 
-    def evaluate(self, episodes: int = 5, seed: int | None = None) -> Evaluation:
+    def evaluate(self, episodes: int = 5, seed: int | None = None) -> EvalResult:
         """``episodes`` greedy episodes in one batch (seeds disjoint from training ones
         unless ``seed`` is given: then ``seed .. seed+episodes-1``)."""
         episodes = check_count(episodes, "episodes")
@@ -98,15 +95,13 @@ class Run:
         seeds = (
             list(range(seed, seed + episodes))
             if seed is not None
-            else eval_seeds(self.config.seed, 4_000_000, episodes)
+            else rundir.eval_seeds(self.config.seed, rundir.FINAL_EVAL_EPISODE, episodes)
         )
-        env = self.env.make(episodes)
         torch.set_num_threads(self.config.torch_threads())
-        per_episode, _ = greedy_episodes(self.agent, env, seeds, torch.device(self.device))
-        return Evaluation(per_episode, mean_metrics(per_episode))
+        return evaluate(self.policy(), self.env.make, episodes, seeds, max_steps=EVAL_MAX_STEPS)
 
     def __repr__(self) -> str:
-        return f"Run({str(self.path)!r}, algo={self.config.algo!r}, env={self.env.name!r})"
+        return f"TrainedRun({str(self.path)!r}, algo={self.config.algo!r}, env={self.env.name!r})"
 
 
 def _default_out(cfg: TrainConfig, env_name: str) -> Path:
@@ -123,8 +118,8 @@ def train(
     preset: str | None = None,
     resume: bool = False,
     progress: bool = False,
-) -> Run:
-    """Train a learner and return its :class:`Run`.
+) -> TrainedRun:
+    """Train a learner and return its :class:`TrainedRun`.
 
     Args:
         env_fn: a layout name or file (our warehouse) or a PettingZoo ParallelEnv factory
@@ -171,19 +166,21 @@ def train(
         raise ConfigError(f"out: {out_path} is a file, not a run directory")
     trainer = Trainer(cfg, spec, out_path, resume=resume, progress=progress)
     trainer.run()
-    return Run(out_path, env=spec, device=cfg.device)
+    return TrainedRun(out_path, env=spec, device=cfg.device)
 
 
-def load_run(path: str | Path, env_fn: Callable[[], Any] | None = None, device: str = "cpu") -> Run:
+def load_run(
+    path: str | Path, env_fn: Callable[[], Any] | None = None, device: str = "cpu"
+) -> TrainedRun:
     """A finished run directory; ``env_fn`` is needed only for custom environments."""
     path = Path(path)
     if env_fn is None:
-        return Run(path, device=device)
+        return TrainedRun(path, device=device)
     _, _, model = load_model(path, device)
     cfg = TrainConfig(
         **{k: v for k, v in model["config"].items() if k in TrainConfig.__dataclass_fields__}
     )
-    return Run(path, env=env_factory(env_fn, cfg.env), device=device)
+    return TrainedRun(path, env=env_factory(env_fn, cfg.env), device=device)
 
 
-__all__ = ["Evaluation", "Run", "load_run", "train"]
+__all__ = ["TrainedRun", "load_run", "train"]

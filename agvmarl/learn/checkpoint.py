@@ -1,9 +1,9 @@
 """Reading and writing checkpoints; every failure becomes a one-line CheckpointError.
 
-A run keeps two files in ``RUN/checkpoints/``:
+A run keeps two files in ``RUN/checkpoints/`` (:mod:`agvmarl.rundir`):
 
 * ``model.pt``: the networks and the shapes and config needed to rebuild them (small; what
-  :func:`agvmarl.learn.load_policy` reads);
+  :func:`agvmarl.learn.load_learned_policy` reads);
 * ``last.pt``: everything to continue training exactly (networks, targets, optimiser,
   replay buffer, environments, random generators, counters).
 """

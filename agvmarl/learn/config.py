@@ -23,8 +23,9 @@ from typing import Any, Literal
 
 import yaml
 
-from agvmarl.config import MAX_RUN_SEED, from_mapping, merge, nest, to_mapping
+from agvmarl.config import from_mapping, merge, nest, to_mapping
 from agvmarl.errors import ConfigError
+from agvmarl.rundir import MAX_RUN_SEED
 
 MIXERS = ("none", "vdn", "qmix")
 # Keys an algorithm preset may set; everything else belongs to run presets or --set.

@@ -1,5 +1,5 @@
-"""Acting in batched environments: ε-greedy collection into the replay buffer and greedy
-evaluation episodes.
+"""Acting in batched environments: ε-greedy collection into the replay buffer, and the
+agent network's greedy step (:func:`greedy_q`) that evaluation uses too.
 
 Both keep one GRU state per (environment, agent), zeroed exactly when an episode starts, and
 let the environment turn Q-values into actions with ``env.choose`` (the warehouse applies its
@@ -9,7 +9,6 @@ sequential mask there, the PettingZoo adapter a per-agent argmax over the action
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -18,22 +17,7 @@ import torch
 from agvmarl.learn.buffer import Episodes
 from agvmarl.learn.envs import BatchedEnv
 from agvmarl.learn.networks import AgentNetwork
-
-# Training and evaluation episodes draw their warehouse seeds from disjoint ranges.
-_SEED_STRIDE = 10_000_000
-_EVAL_OFFSET = 5_000_000
-
-
-def train_seeds(run_seed: int, first_episode: int, count: int) -> list[int]:
-    """Environment seeds of training episodes ``first_episode .. first_episode+count-1``."""
-    base = run_seed * _SEED_STRIDE + first_episode
-    return [base + i for i in range(count)]
-
-
-def eval_seeds(run_seed: int, first_episode: int, count: int) -> list[int]:
-    """Environment seeds of evaluation episodes (never used for training)."""
-    base = run_seed * _SEED_STRIDE + _EVAL_OFFSET + first_episode
-    return [base + i for i in range(count)]
+from agvmarl.rundir import train_seeds
 
 
 @torch.inference_mode()
@@ -187,60 +171,3 @@ class Collector:
         self.hidden = d["hidden"].to(self.device)
         self.active, self.length, self.steps = d["active"], d["length"], d["steps"]
         return True
-
-
-@torch.inference_mode()
-def greedy_episodes(
-    agent: AgentNetwork | Sequence[AgentNetwork],
-    env: BatchedEnv,
-    seeds: Sequence[int],
-    device: torch.device,
-    max_steps: int = 1_000_000,
-) -> tuple[list[dict[str, float]], dict[str, float]]:
-    """Run ``env.num_envs`` greedy episodes (``seeds``, one per env) to their end.
-
-    ``agent`` may be a list of K networks (e.g. snapshots taken at several training steps):
-    network k then controls the k-th of K equal slices of the environments, so K
-    evaluations share one batched simulation. Each network sees only its own slice and the
-    environments are independent, so the results equal K separate evaluations.
-
-    Returns per-episode metrics (``env.episode_metrics()`` without ``visits``) and timings:
-    ``sim`` (wall seconds inside the environment), ``sim_cpu`` and ``cpu`` (CPU seconds of
-    this thread inside the environment and in all).
-    """
-    agents = [agent] if isinstance(agent, AgentNetwork) else list(agent)
-    B = env.num_envs
-    if B % len(agents):
-        raise ValueError(f"{B} environments do not split evenly over {len(agents)} networks")
-    per = B // len(agents)
-    sim = 0.0
-    c_start = time.thread_time()
-    sim_cpu = 0.0
-    t0, c0 = time.perf_counter(), time.thread_time()
-    env.reset(seed=list(seeds))
-    obs = env.observations()
-    sim += time.perf_counter() - t0
-    sim_cpu += time.thread_time() - c0
-    hidden = [a.init_hidden(per, device, env.n_agents) for a in agents]
-    active = np.ones(B, dtype=bool)
-    for _ in range(max_steps):
-        q = np.empty((B, env.n_agents, env.n_actions), dtype=np.float32)
-        for k, a in enumerate(agents):
-            q[k * per : (k + 1) * per], hidden[k] = greedy_q(
-                a, obs[k * per : (k + 1) * per], hidden[k], device
-            )
-        t0, c0 = time.perf_counter(), time.thread_time()
-        actions, _ = env.choose(q)
-        result = env.step(actions)
-        active &= ~(np.asarray(result.terminated) | np.asarray(result.truncated))
-        if active.any():
-            obs = env.observations()
-        sim += time.perf_counter() - t0
-        sim_cpu += time.thread_time() - c0
-        if not active.any():
-            break
-    metrics = env.episode_metrics()
-    metrics.pop("visits", None)
-    per_episode = [{k: float(v[i]) for k, v in metrics.items()} for i in range(B)]
-    timing = {"sim": sim, "sim_cpu": sim_cpu, "cpu": time.thread_time() - c_start}
-    return per_episode, timing

@@ -5,14 +5,10 @@ environments, store finished episodes, then (once ``learning_starts`` episodes a
 one training step on ``batch_size`` sampled chunks. Every ``eval_every`` training steps
 ``eval_episodes`` greedy episodes are run (and once before training, as step 0).
 
-Run directory::
-
-    RUN/config.yaml       the resolved TrainConfig
-    RUN/metrics.csv       training_step, env_steps, wall_time_s, then every metric (mean of
-                          the evaluation's episodes); one row per evaluation
-    RUN/status.json       state (running | interrupted | finished), counters, timings
-    RUN/tb/               TensorBoard scalars
-    RUN/checkpoints/      model.pt (networks), last.pt (everything, for --resume)
+The run directory (:mod:`agvmarl.rundir`): ``config.yaml`` (the resolved TrainConfig),
+``metrics.csv`` (one row per evaluation: the means of its episodes), ``status.json``
+(state, counters, timings), ``tb/`` (TensorBoard scalars) and ``checkpoints/`` (``model.pt``,
+the networks; ``last.pt``, everything, for ``--resume``).
 
 Ctrl-C (SIGINT) finishes the current training step, saves ``last.pt`` and marks the run
 interrupted; resuming continues exactly where it stopped (same results as a run that was
@@ -22,9 +18,7 @@ never interrupted, for environments that can be pickled, like ours).
 from __future__ import annotations
 
 import copy
-import csv
 import dataclasses
-import json
 import math
 import signal
 import threading
@@ -37,29 +31,18 @@ from typing import Any
 import numpy as np
 import torch
 
+from agvmarl import rundir
 from agvmarl.config import from_mapping, to_mapping
 from agvmarl.errors import CheckpointError, ConfigError
 from agvmarl.learn import checkpoint as ckpt
 from agvmarl.learn.buffer import Chunks, EpisodeBuffer
-from agvmarl.learn.config import TrainConfig, config_to_yaml
+from agvmarl.learn.config import TrainConfig
 from agvmarl.learn.envs import EnvSpec
 from agvmarl.learn.learner import Learner
-from agvmarl.learn.rollout import Collector, eval_seeds, greedy_episodes
+from agvmarl.learn.policy import EVAL_MAX_STEPS, LearnedPolicy
+from agvmarl.learn.rollout import Collector
 from agvmarl.provenance import software_versions
-
-# Column order of metrics.csv: these first (when present), then any others sorted. The
-# warehouse's SPEC §7 metrics (the simulator's SCALAR_METRICS, spelled out so that the
-# learners do not import the simulator; tests/learn/test_envs.py keeps the two equal).
-METRIC_ORDER = (
-    "episode_reward",
-    "deliveries",
-    "avg_path_length",
-    "path_optimality",
-    "idle_fraction",
-    "overridden_actions",
-    "collisions",
-    "episode_length",
-)
+from agvmarl.sim.episodes import EvalResult, evaluate
 
 
 def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
@@ -68,16 +51,6 @@ def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
         return cfg.epsilon_end
     frac = min(1.0, env_steps / cfg.epsilon_anneal_steps)
     return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
-
-
-def mean_metrics(episodes: list[dict[str, float]]) -> dict[str, float]:
-    keys = [k for k in METRIC_ORDER if k in episodes[0]]
-    keys += sorted(k for k in episodes[0] if k not in keys)
-    out = {}
-    for k in keys:
-        vals = np.array([e.get(k, np.nan) for e in episodes], dtype=np.float64)
-        out[k] = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
-    return out
 
 
 @dataclass
@@ -150,17 +123,18 @@ class Trainer:
         self.cfg, self.spec, self.out = cfg, env, Path(out)
         self.progress = progress
         self.device = ckpt.resolve_device(cfg.device)
-        self.ckpt_dir = self.out / "checkpoints"
+        self.files = rundir.files(self.out)
         if resume:
-            if not (self.ckpt_dir / "last.pt").is_file():
-                raise CheckpointError(f"{self.ckpt_dir / 'last.pt'}: no checkpoint to resume")
-        elif (self.out / "config.yaml").exists():
+            if not self.files.last.is_file():
+                raise CheckpointError(f"{self.files.last}: no checkpoint to resume")
+        elif self.files.config.exists():
             raise ConfigError(f"{self.out} already holds a run; use --resume or another --out")
         torch.set_num_threads(cfg.torch_threads())
         torch.manual_seed(cfg.seed)
         self.env = env.make(cfg.num_envs)
         self._eval_envs: dict[int, Any] = {}  # batch size -> env batch
         self.pending: list[dict[str, Any]] = []  # evaluation snapshots not yet run
+        self._columns: list[str] | None = None  # of metrics.csv, from its first row
         e = self.env
         self.shapes = {
             "obs_shape": list(e.obs_shape),
@@ -261,19 +235,13 @@ class Trainer:
             "last_eval": self.last_eval,
             "software": software_versions(),  # of the process that wrote this file last
         }
-        tmp = self.out / "status.json.tmp"
-        tmp.write_text(json.dumps(status, indent=2))
-        tmp.replace(self.out / "status.json")
+        rundir.write_status(self.out, status)
 
     def _append_metrics(self, row: dict[str, float]) -> None:
-        path = self.out / "metrics.csv"
-        new = not path.exists()
-        with path.open("a", newline="") as f:
-            writer = csv.writer(f)
-            if new:
-                self._columns = list(row)
-                writer.writerow(self._columns)
-            writer.writerow([_fmt(row.get(k, float("nan"))) for k in self._columns])
+        if self._columns is None:
+            self._columns = list(row)
+        # Rounded: the means of a few noisy episodes carry no more digits.
+        rundir.append_metrics(self.out, self._columns, [row], digits=6)
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self) -> None:
@@ -296,7 +264,7 @@ class Trainer:
                     self.learner.mixer.state_dict() if self.learner.mixer is not None else None
                 ),
             },
-            self.ckpt_dir / "model.pt",
+            self.files.model,
         )
         ckpt.save(
             {
@@ -312,16 +280,16 @@ class Trainer:
                 "collector": self.collector.state_dict(),
                 "sample_rng": self.sample_rng.bit_generator.state,
                 "torch_rng": torch.get_rng_state(),
-                "columns": getattr(self, "_columns", None),
+                "columns": self._columns,
                 "last_eval": self.last_eval,
                 "prefetched": dataclasses.asdict(self._ready) if self._ready else None,
             },
-            self.ckpt_dir / "last.pt",
+            self.files.last,
         )
         self.timers.checkpoint += time.perf_counter() - t0
 
     def _load(self) -> None:
-        path = self.ckpt_dir / "last.pt"
+        path = self.files.last
         d = ckpt.load(path, self.device, weights_only=False)
         if d.get("shapes") != self.shapes:
             raise CheckpointError(
@@ -350,20 +318,7 @@ class Trainer:
             self._ready = Chunks(**d["prefetched"])
         if d.get("columns"):
             self._columns = list(d["columns"])
-        self._truncate_metrics()
-
-    def _truncate_metrics(self) -> None:
-        """Drop metrics rows written after the checkpoint (they will be recomputed)."""
-        path = self.out / "metrics.csv"
-        if not path.exists():
-            return
-        with path.open(newline="") as f:
-            rows = list(csv.reader(f))
-        if not rows:
-            return
-        keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= self.step]
-        with path.open("w", newline="") as f:
-            csv.writer(f).writerows(keep)
+        rundir.truncate_metrics(self.out, self.step)  # rows after the checkpoint: recomputed
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self) -> None:
@@ -383,26 +338,30 @@ class Trainer:
         if len(self.pending) >= self.cfg.eval_batch:
             self.flush_evals()
 
+    def _eval_env(self, num_envs: int) -> Any:
+        """The evaluation batch of ``num_envs`` environments (built once per size)."""
+        if num_envs not in self._eval_envs:
+            self._eval_envs[num_envs] = self.spec.make(num_envs)
+        return self._eval_envs[num_envs]
+
     def flush_evals(self) -> None:
         """Run the pending evaluations in one batched simulation; write their rows."""
         if not self.pending:
             return
         cfg, E = self.cfg, self.cfg.eval_episodes
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         K = len(self.pending)
-        if K not in self._eval_envs:
-            self._eval_envs[K] = self.spec.make(K * E)
-        seeds = [s for p in self.pending for s in eval_seeds(cfg.seed, p["index"] * E, E)]
-        episodes, timing = greedy_episodes(
-            [p["agent"] for p in self.pending], self._eval_envs[K], seeds, self.device
-        )
-        self.timers.eval_sim += timing["sim"]
-        self.timers.eval_sim_cpu += timing["sim_cpu"]
-        self.timers.eval_cpu += timing["cpu"]
-        self.timers.eval += time.perf_counter() - t0
+        seeds = [s for p in self.pending for s in rundir.eval_seeds(cfg.seed, p["index"] * E, E)]
+        policy = LearnedPolicy([p["agent"] for p in self.pending], cfg.algo, self.device)
+        result = evaluate(policy, self._eval_env, K * E, seeds, max_steps=EVAL_MAX_STEPS)
+        wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
+        self.timers.eval_sim += wall - policy.net_time  # the rest is the simulation's
+        self.timers.eval_sim_cpu += cpu - policy.net_cpu
+        self.timers.eval_cpu += cpu
+        self.timers.eval += wall
         for k, p in enumerate(self.pending):
-            means = mean_metrics(episodes[k * E : (k + 1) * E])
-            row = {key: p[key] for key in ("training_step", "env_steps", "wall_time_s")}
+            means = EvalResult(result.episodes[k * E : (k + 1) * E]).mean
+            row = {key: p[key] for key in rundir.BOOKKEEPING_COLUMNS}
             self._append_metrics({**row, **means})
             self.last_eval = means
             if self.writer is not None:
@@ -441,11 +400,11 @@ class Trainer:
         behaves like Ctrl-C there: tests use it). Returns the final status."""
         cfg = self.cfg
         self.out.mkdir(parents=True, exist_ok=True)
-        (self.out / "config.yaml").write_text(config_to_yaml(cfg))
+        rundir.write_config(self.out, to_mapping(cfg))
         self._t_start = time.perf_counter()
         self._cpu_start = time.process_time()
         self._main_cpu_start = time.thread_time()
-        self.writer = _tensorboard(self.out / "tb", purge_step=self.step or None)
+        self.writer = _tensorboard(self.files.tensorboard, purge_step=self.step or None)
         state = "running"
         self._write_status(state)
         bar = _Bar(self.progress, cfg.total_steps, self.step)
@@ -506,7 +465,7 @@ class Trainer:
             if self._pool is not None:
                 self._pool.shutdown()
                 self._pool = None
-        return json.loads((self.out / "status.json").read_text())
+        return rundir.read_status(self.out)
 
     def _log(self, eps: float, last: tuple[float, int, int]) -> tuple[float, int, int]:
         now, env_steps = time.perf_counter(), self.collector.env_steps
@@ -547,12 +506,6 @@ class Trainer:
         if "loss" in self.last_stats:
             parts.append(f"loss {self.last_stats['loss']:.4f}")
         return "  ".join(parts)
-
-
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        return "nan" if math.isnan(v) else repr(round(v, 6))
-    return str(v)
 
 
 def _tensorboard(path: Path, purge_step: int | None) -> Any:

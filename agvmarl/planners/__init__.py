@@ -1,9 +1,9 @@
-"""Classical route planners as :class:`~agvmarl.policy.Policy` objects, and the throughput
-bound. NumPy only: nothing here imports torch.
+"""Classical route planners as :class:`~agvmarl.sim.episodes.Policy` objects, and the
+throughput bound. NumPy only: nothing here imports torch.
 
     >>> from agvmarl.planners import make_planner
-    >>> from agvmarl.policy import run_episodes
-    >>> results = run_episodes(make_planner("pibt"), "small", episodes=2)
+    >>> from agvmarl.sim.episodes import evaluate
+    >>> results = evaluate(make_planner("pibt"), "small", episodes=2)
 
 Planners:
     ``greedy``  shortest-path descent, ties at random, gives way after ``patience`` steps;
@@ -22,7 +22,7 @@ from agvmarl.errors import ConfigError
 from agvmarl.planners.greedy import GreedyPlanner
 from agvmarl.planners.pibt import PIBTPlanner
 from agvmarl.planners.whca import WHCAPlanner
-from agvmarl.policy import Policy
+from agvmarl.sim.episodes import Policy
 
 PLANNERS: dict[str, Callable[..., Policy]] = {
     "greedy": GreedyPlanner,

@@ -14,23 +14,20 @@ treat planners like learners.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from agvmarl import rundir
 from agvmarl.cli import add_overrides_argument, seed_type
-from agvmarl.config import MAX_SEED, load_yaml_mapping, parse_override, to_mapping
+from agvmarl.config import MAX_SEED, parse_override, to_mapping
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.planners import make_planner, planner_names
 from agvmarl.planners.bound import throughput_bound
-from agvmarl.policy import METRIC_COLUMNS, run_episodes
 from agvmarl.provenance import software_versions
 from agvmarl.sim.config import WarehouseConfig, warehouse_config_from_overrides
+from agvmarl.sim.episodes import evaluate
 from agvmarl.sim.layout import load_layout
 
 
@@ -88,16 +85,10 @@ def _planner_options(options: list[str]) -> dict[str, Any]:
     return out
 
 
-def first_episode_seed(run_seed: int, episodes: int) -> int:
-    """Environment seed of a planner run's first episode: runs ``K`` play the disjoint blocks
-    ``K*episodes … K*episodes+episodes-1``, so their spread is a spread over episodes."""
-    return run_seed * episodes
-
-
 def run_baseline(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
-    first = first_episode_seed(args.seed, args.episodes)
+    first = rundir.first_episode_seed(args.seed, args.episodes)
     if first + args.episodes - 1 > MAX_SEED:
         raise ConfigError(
             f"--seed {args.seed}: its episodes would play seeds {args.seed}*{args.episodes} … "
@@ -111,9 +102,9 @@ def run_baseline(args: argparse.Namespace) -> int:
     if args.out:
         _check_out(Path(args.out))
     start = time.perf_counter()
-    results = run_episodes(planner, layout, args.episodes, first, config)
+    results = evaluate(planner, layout, args.episodes, first, config)
     wall = time.perf_counter() - start
-    mean = results.mean()
+    mean = results.mean
     if args.out:
         _write_run_dir(Path(args.out), args, config, options, results.episodes, mean, wall)
     if args.json:
@@ -156,8 +147,8 @@ def _check_out(out: Path) -> None:
     """
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: a file is there, not a run directory")
-    config = out / "config.yaml"
-    if (out / "checkpoints").exists() or (config.is_file() and "algo" in load_yaml_mapping(config)):
+    paths = rundir.files(out)
+    if paths.checkpoints.exists() or (paths.config.is_file() and "algo" in rundir.read_config(out)):
         raise ConfigError(
             f"--out {out} holds a learner run; a planner run would overwrite it (use another --out)"
         )
@@ -172,9 +163,8 @@ def _write_run_dir(
     mean: dict[str, float],
     wall: float,
 ) -> None:
-    first = first_episode_seed(args.seed, args.episodes)
+    first = rundir.first_episode_seed(args.seed, args.episodes)
     try:
-        out.mkdir(parents=True, exist_ok=True)
         cfg = {
             "planner": args.planner,
             "planner_options": options,
@@ -184,19 +174,10 @@ def _write_run_dir(
             "episode_seeds": [first, first + int(args.episodes) - 1],
             "env": to_mapping(config),
         }
-        (out / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
-        row = {"training_step": 0, "env_steps": 0, "wall_time_s": round(wall, 3)}
-        row.update({k: mean.get(k, math.nan) for k in METRIC_COLUMNS[3:]})
-        with (out / "metrics.csv").open("w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(METRIC_COLUMNS))
-            writer.writeheader()
-            writer.writerow(row)
-        with (out / "episodes.csv").open("w", newline="") as fh:
-            fields = ["episode", "seed", *METRIC_COLUMNS[3:]]
-            writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
-            writer.writeheader()
-            for i, ep in enumerate(episodes):
-                writer.writerow({"episode": i, "seed": cfg["episode_seeds"][0] + i, **ep})
+        rundir.write_config(out, cfg)
+        row = {"training_step": 0, "env_steps": 0, "wall_time_s": round(wall, 3), **mean}
+        rundir.write_metrics(out, rundir.METRIC_COLUMNS, [row])  # one evaluation, at step 0
+        rundir.write_episodes(out, first, episodes)
         status = {
             "state": "finished",
             "planner": args.planner,
@@ -204,7 +185,7 @@ def _write_run_dir(
             "wall_time_s": round(wall, 3),
             "software": software_versions(),
         }
-        (out / "status.json").write_text(json.dumps(status, indent=2) + "\n")
+        rundir.write_status(out, status)
     except OSError as exc:
         raise AgvmarlError(f"{out}: cannot write the run directory ({exc.strerror})") from exc
 

@@ -40,7 +40,7 @@ from agvmarl.sim.core import PICKING, WarehouseBatch
 
 
 class PIBTPlanner:
-    """PIBT as a :class:`~agvmarl.policy.Policy`.
+    """PIBT as a :class:`~agvmarl.sim.episodes.Policy`.
 
     Args:
         seed: seed of the tie-breakers (mixed with the episodes' seeds at ``reset``).

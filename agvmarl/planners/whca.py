@@ -35,7 +35,7 @@ from agvmarl.sim.core import PICKING, WarehouseBatch
 
 
 class WHCAPlanner:
-    """WHCA* as a :class:`~agvmarl.policy.Policy`.
+    """WHCA* as a :class:`~agvmarl.sim.episodes.Policy`.
 
     Args:
         window: the planning window ``w`` in steps (>= 1).

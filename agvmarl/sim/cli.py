@@ -7,8 +7,8 @@ import json
 
 from agvmarl.cli import add_overrides_argument, seed_type
 from agvmarl.errors import ConfigError
-from agvmarl.policy import RandomPolicy, run_episodes
 from agvmarl.sim.config import warehouse_config_from_overrides
+from agvmarl.sim.episodes import RandomPolicy, evaluate
 from agvmarl.sim.layout import Layout, generate_layout, load_layout
 
 
@@ -46,12 +46,12 @@ def run(args: argparse.Namespace) -> int:
     config = warehouse_config_from_overrides(args.overrides)
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
-    results = run_episodes(RandomPolicy(args.seed), args.layout, args.episodes, args.seed, config)
+    results = evaluate(RandomPolicy(args.seed), args.layout, args.episodes, args.seed, config)
     if args.json:
-        print(json.dumps({"episodes": results.episodes, "mean": results.mean()}, indent=2))
+        print(json.dumps({"episodes": results.episodes, "mean": results.mean}, indent=2))
     else:
         print(f"random valid policy on {args.layout}, {args.episodes} episodes:")
-        for key, value in results.mean().items():
+        for key, value in results.mean.items():
             print(f"  {key:20s} {value:10.3f}")
     return 0
 

@@ -57,7 +57,7 @@ def interrupt_transfer_at(monkeypatch: pytest.MonkeyPatch, call: int) -> None:
     ``monkeypatch.undo()`` or a new setattr puts the real one back."""
     from agvmarl.experiments import transfer
 
-    real, calls = transfer.run_episodes, []
+    real, calls = transfer.evaluate, []
 
     def interrupted(*args, **kwargs):
         calls.append(1)
@@ -65,4 +65,4 @@ def interrupt_transfer_at(monkeypatch: pytest.MonkeyPatch, call: int) -> None:
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(transfer, "run_episodes", interrupted)
+    monkeypatch.setattr(transfer, "evaluate", interrupted)

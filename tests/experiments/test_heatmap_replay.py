@@ -113,8 +113,7 @@ def test_cli_watch_and_heatmap(tmp_path):
 
 def test_heat_maps_replays_and_transfer_default_to_episodes_no_run_trained_on():
     from agvmarl.cli import build_parser
-    from agvmarl.config import HELD_OUT_SEED
-    from agvmarl.learn.rollout import eval_seeds, train_seeds
+    from agvmarl.rundir import HELD_OUT_SEED, eval_seeds, train_seeds
 
     parser = build_parser()
     assert parser.parse_args(["heatmap", "r"]).seed == HELD_OUT_SEED

@@ -148,14 +148,14 @@ def test_reproduce_interrupted_in_its_transfer_table_resumes_it(tmp_path, monkey
 
     grid = (["qmix-local", "iql", "planner:greedy"], ["small", "large"], [0], "paper")
     monkeypatch.setattr(experiments_cli, "paper_grid", lambda *a, **k: grid)
-    real = transfer.run_episodes
+    real = transfer.evaluate
     interrupt_transfer_at(monkeypatch, 3)
     out = tmp_path / "paper"
     argv = ["reproduce", "--synthetic", "--out", str(out), "--set", "env.max_steps=30"]
     assert main(argv) == 130
     err = capsys.readouterr().err
     assert "2 cells kept in" in err and "reproduce again plays the rest" in err
-    monkeypatch.setattr(transfer, "run_episodes", real)
+    monkeypatch.setattr(transfer, "evaluate", real)
     assert main(argv) == 0
     assert "resuming: 2 cells kept" in capsys.readouterr().out
     with (out / "tables" / "transfer.csv").open() as fh:

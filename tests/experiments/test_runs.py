@@ -82,7 +82,8 @@ def test_warehouse_config_of_a_run():
 
 
 def test_collect_copies_small_files_of_finished_runs_only(tmp_path):
-    from agvmarl.experiments.runs import KEPT_FILES, collect_runs
+    from agvmarl.experiments.runs import collect_runs
+    from agvmarl.rundir import KEPT_FILES
 
     rows = [{"training_step": 0, "deliveries": 1.0}, {"training_step": 10, "deliveries": 5.0}]
     src = tmp_path / "src"

@@ -12,8 +12,9 @@ import pytest
 
 from agvmarl.errors import AgvmarlError, ConfigError, LayoutError
 from agvmarl.experiments import sweep
-from agvmarl.experiments.runs import find_runs, read_metrics
+from agvmarl.experiments.runs import find_runs
 from agvmarl.experiments.synthetic import synthetic_run_fn, write_synthetic_run
+from agvmarl.rundir import read_metrics
 
 TINY = ("total_steps=300", "eval_every=100")
 

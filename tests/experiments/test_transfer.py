@@ -6,13 +6,13 @@ import pytest
 from tiny import TINY as LEARNER_TINY
 
 from agvmarl.cli import main
-from agvmarl.config import HELD_OUT_SEED
 from agvmarl.errors import AgvmarlError
 from agvmarl.experiments import transfer
 from agvmarl.experiments.sources import from_run
 from agvmarl.learn.api import train
-from agvmarl.policy import run_episodes
+from agvmarl.rundir import HELD_OUT_SEED
 from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.episodes import evaluate
 from agvmarl.sim.layout import generate_layout
 
 from .conftest import interrupt_transfer_at
@@ -52,8 +52,8 @@ def test_every_run_plays_every_layout_the_same_episodes(results):
     # The transfer cell is exactly the run's policy in the other warehouse, same seeds.
     source = from_run(runs[0].path)
     first = HELD_OUT_SEED  # no run trained on these episodes
-    direct = run_episodes(source.policy, str(other), 2, first, WarehouseConfig(max_steps=80))
-    assert cells[1].metrics == pytest.approx(direct.mean(), nan_ok=True)
+    direct = evaluate(source.policy, str(other), 2, first, WarehouseConfig(max_steps=80))
+    assert cells[1].metrics == pytest.approx(direct.mean, nan_ok=True)
     assert cells[-1].metrics["deliveries"] > 0  # long enough for the planner to deliver
     assert all(c.metrics["collisions"] == 0 for c in cells)
     md = transfer.transfer_markdown(cells)
@@ -64,7 +64,7 @@ def test_every_run_plays_every_layout_the_same_episodes(results):
     with path.open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 6 and rows[1]["evaluated_on"] == "other"
-    assert float(rows[1]["deliveries"]) == pytest.approx(direct.mean()["deliveries"])
+    assert float(rows[1]["deliveries"]) == pytest.approx(direct.mean["deliveries"])
 
 
 def test_transfer_cli_and_its_errors(results, tmp_path, capsys):
@@ -159,7 +159,7 @@ def test_an_interrupted_transfer_keeps_its_cells_and_resumes(
     argv = ["transfer", str(root), "--layouts", f"small,{other}", "--episodes", "1"]
     argv += ["--steps", "10", "--planner", "greedy", "--out", str(out)]
     out.write_text("an earlier table\n")
-    real = transfer.run_episodes
+    real = transfer.evaluate
     interrupt_transfer_at(monkeypatch, 3)
     assert main(argv) == 130
     err = capsys.readouterr().err
@@ -167,7 +167,7 @@ def test_an_interrupted_transfer_keeps_its_cells_and_resumes(
     assert f"2 cells kept in {partial}" in err and "--resume" in err
     assert len(transfer.read_transfer_csv(partial)) == 2
     assert out.read_text() == "an earlier table\n"  # replaced only by a finished table
-    monkeypatch.setattr(transfer, "run_episodes", real)
+    monkeypatch.setattr(transfer, "evaluate", real)
     assert main([*argv, "--resume"]) == 0
     text = capsys.readouterr().out
     assert "resuming: 2 cells kept" in text and text.count(" deliveries  [") == 4

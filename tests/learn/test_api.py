@@ -69,10 +69,11 @@ def test_train_on_our_env_returns_a_run_with_spec_metrics(tmp_path: Path) -> Non
     } <= set(result.mean)
     assert result.mean["collisions"] == 0
     assert load_run(tmp_path / "r").config.mixer == "none"
-    # And through agvmarl.policy.load_policy (what heat maps and replays use).
-    from agvmarl.policy import load_policy, run_episodes
+    # And through agvmarl.experiments.sources.load_policy (what heat maps and replays use).
+    from agvmarl.experiments.sources import load_policy
+    from agvmarl.sim.episodes import evaluate
 
-    res = run_episodes(load_policy(tmp_path / "r"), "small", episodes=2, config=None)
+    res = evaluate(load_policy(tmp_path / "r"), "small", episodes=2, config=None)
     assert len(res.episodes) == 2
 
 

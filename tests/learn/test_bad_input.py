@@ -224,9 +224,9 @@ def test_a_config_layout_alone_chooses_the_layout(tmp_path: Path) -> None:
 
 def test_evaluate_and_policies_check_their_arguments(run_dir: Path) -> None:
     from agvmarl.learn.api import load_run
-    from agvmarl.learn.policy import load_policy
-    from agvmarl.policy import run_episodes
+    from agvmarl.learn.policy import load_learned_policy
     from agvmarl.sim.config import WarehouseConfig
+    from agvmarl.sim.episodes import evaluate
 
     run = load_run(run_dir)
     for bad in (0, 1.5, "2", True):
@@ -234,8 +234,8 @@ def test_evaluate_and_policies_check_their_arguments(run_dir: Path) -> None:
             run.evaluate(episodes=bad)  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="seed must be"):
         run.evaluate(episodes=1, seed=1.5)  # type: ignore[arg-type]
-    policy = load_policy(run_dir)
+    policy = load_learned_policy(run_dir)
     with pytest.raises(ConfigError, match=r"observations of shape \(2, 9, 9\).*\(2, 5, 5\)"):
-        run_episodes(policy, "small", 1, config=WarehouseConfig(view_size=5, max_steps=3))
+        evaluate(policy, "small", 1, config=WarehouseConfig(view_size=5, max_steps=3))
     with pytest.raises(ConfigError, match="policy must have reset"):
-        run_episodes("greedy", "small", 1)  # type: ignore[arg-type]
+        evaluate("greedy", "small", 1)  # type: ignore[arg-type]

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from agvmarl.errors import CheckpointError, ConfigError
-from agvmarl.learn import load_policy
+from agvmarl.learn import load_learned_policy
 from agvmarl.learn.config import resolve_config
 from agvmarl.learn.envs import env_factory
 from agvmarl.learn.trainer import Trainer
@@ -65,7 +65,7 @@ def test_run_directory_contents(tmp_path: Path) -> None:
 def test_checkpoint_save_load_gives_identical_q_values(tmp_path: Path) -> None:
     t = trainer(tmp_path / "r")
     t.run()
-    policy = load_policy(tmp_path / "r")
+    policy = load_learned_policy(tmp_path / "r")
     env = env_factory("small", {"max_steps": 20}).make(3)
     env.reset(seed=7)
     with torch.no_grad():
@@ -79,7 +79,7 @@ def test_checkpoint_save_load_gives_identical_q_values(tmp_path: Path) -> None:
 
 def test_missing_and_corrupted_checkpoints(tmp_path: Path) -> None:
     with pytest.raises(CheckpointError, match="no checkpoint"):
-        load_policy(tmp_path)
+        load_learned_policy(tmp_path)
     with pytest.raises(CheckpointError, match="no checkpoint to resume"):
         trainer(tmp_path / "none", resume=True)
     trainer(tmp_path / "r").run()
@@ -89,13 +89,13 @@ def test_missing_and_corrupted_checkpoints(tmp_path: Path) -> None:
         trainer(tmp_path / "r", resume=True)
     with pytest.raises(CheckpointError, match="does not match"):
         # A different network width cannot load this run's weights.
-        from agvmarl.learn.api import Run
+        from agvmarl.learn.api import TrainedRun
 
         model = tmp_path / "r" / "checkpoints" / "model.pt"
         d = torch.load(model, weights_only=False)
         d["config"]["rnn_hidden"] = 32
         torch.save(d, model)
-        Run(tmp_path / "r")
+        TrainedRun(tmp_path / "r")
 
 
 class _Payload:

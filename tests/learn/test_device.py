@@ -11,7 +11,7 @@ import torch
 from agvmarl.errors import ConfigError
 from agvmarl.learn.api import train
 from agvmarl.learn.envs import env_factory
-from agvmarl.learn.policy import load_policy
+from agvmarl.learn.policy import load_learned_policy
 
 from .conftest import TINY
 
@@ -27,8 +27,8 @@ def test_training_on_cuda_matches_the_saved_policy(tmp_path: Path) -> None:
     run = train("small", config={**TINY, "device": "cuda"}, out=tmp_path / "r")
     assert next(run.agent.parameters()).is_cuda
     assert run.evaluate(episodes=2).mean["collisions"] == 0
-    gpu = load_policy(tmp_path / "r", device="cuda")
-    cpu = load_policy(tmp_path / "r", device="cpu")
+    gpu = load_learned_policy(tmp_path / "r", device="cuda")
+    cpu = load_learned_policy(tmp_path / "r", device="cpu")
     env = env_factory("small", {"max_steps": 20}).make(2)
     env.reset(seed=3)
     gpu.reset(env)

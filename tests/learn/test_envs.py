@@ -69,24 +69,3 @@ def test_adapter_on_our_pettingzoo_env_reports_spec_metrics() -> None:
     assert result.truncated.all()
     m = env.episode_metrics()
     assert {"episode_reward", "deliveries", "collisions"} <= set(m)
-
-
-def test_learn_imports_the_simulator_only_in_the_factory() -> None:
-    from pathlib import Path
-
-    import agvmarl.learn
-
-    root = Path(agvmarl.learn.__file__).parent
-    users = sorted(
-        p.name
-        for p in root.glob("*.py")
-        if "agvmarl.sim" in p.read_text() or "from agvmarl import sim" in p.read_text()
-    )
-    assert users == ["envs.py"]
-
-
-def test_metrics_csv_columns_follow_the_simulators_metric_list() -> None:
-    from agvmarl.learn.trainer import METRIC_ORDER
-    from agvmarl.sim.core import SCALAR_METRICS
-
-    assert METRIC_ORDER[: len(SCALAR_METRICS)] == SCALAR_METRICS

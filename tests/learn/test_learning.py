@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from agvmarl.learn.api import train
-from agvmarl.policy import RandomPolicy, run_episodes
 from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.episodes import RandomPolicy, evaluate
 from agvmarl.sim.layout import generate_layout
 
 EPISODES = 10
@@ -21,10 +21,10 @@ def test_qmix_local_beats_random_on_a_small_generated_warehouse(tmp_path: Path) 
     path = tmp_path / "tiny.txt"
     path.write_text(layout.to_text())
     env = {"max_steps": MAX_STEPS}
-    random = run_episodes(
+    random = evaluate(
         RandomPolicy(0), str(path), episodes=EPISODES, seed=10_000, config=WarehouseConfig(**env)
     )
-    random_deliveries = random.mean()["deliveries"]
+    random_deliveries = random.mean["deliveries"]
 
     start = time.perf_counter()
     run = train(

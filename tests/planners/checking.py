@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agvmarl.policy import Policy
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.core import WarehouseBatch
+from agvmarl.sim.episodes import Policy
 from agvmarl.sim.layout import Layout, load_layout
 
 

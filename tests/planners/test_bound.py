@@ -8,8 +8,8 @@ import pytest
 from agvmarl.errors import LayoutError
 from agvmarl.planners import make_planner
 from agvmarl.planners.bound import throughput_bound
-from agvmarl.policy import run_episodes
 from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.episodes import evaluate
 from agvmarl.sim.layout import parse_layout
 
 # One AGV, one shelf, two storage cells off a one-lane aisle. Every cycle is forced but for
@@ -35,7 +35,7 @@ def test_line_layout_bound_is_valid_and_tight() -> None:
     b = throughput_bound(LINE)
     # Without other AGVs, following shortest paths is optimal: the bound is within 10 %.
     for planner in ("greedy", "pibt"):
-        results = run_episodes(make_planner(planner), LINE, episodes=50, seed=0)
+        results = evaluate(make_planner(planner), LINE, episodes=50, seed=0)
         mean = np.mean([e["deliveries"] for e in results.episodes])
         assert mean <= b.deliveries <= 1.1 * mean
 
@@ -64,7 +64,7 @@ def test_long_picks_make_the_stations_bind_and_planners_stay_below() -> None:
     assert b.binding == "stations"
     # Three PSEs, each busy >= 41 steps per delivery.
     assert b.service_bound == pytest.approx(3 * (1 + (500 - 7) // 41), abs=3)
-    results = run_episodes(make_planner("pibt"), "small", episodes=10, seed=0, config=config)
+    results = evaluate(make_planner("pibt"), "small", episodes=10, seed=0, config=config)
     mean = np.mean([e["deliveries"] for e in results.episodes])
     assert 0.5 * b.deliveries < mean <= b.deliveries
 

@@ -13,12 +13,13 @@ import yaml
 
 from agvmarl.cli import main
 from agvmarl.errors import ConfigError
+from agvmarl.experiments.sources import load_policy
 from agvmarl.planners import GreedyPlanner, PIBTPlanner, WHCAPlanner, make_planner, planner_names
 from agvmarl.planners.common import ACTION_FOR, actions_to_cells, commit_order
 from agvmarl.planners.whca import resolve_first_steps
-from agvmarl.policy import Policy, load_policy, run_episodes
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.core import MOVE_DIR, WarehouseBatch
+from agvmarl.sim.episodes import Policy, evaluate
 
 
 def test_registry() -> None:
@@ -79,8 +80,8 @@ def test_resolve_first_steps() -> None:
 @pytest.mark.parametrize("planner", ["greedy", "whca", "pibt"])
 def test_same_seeds_same_trajectory(planner: str) -> None:
     config = WarehouseConfig(max_steps=120)
-    a = run_episodes(make_planner(planner), "small", episodes=3, seed=5, config=config)
-    b = run_episodes(make_planner(planner), "small", episodes=3, seed=5, config=config)
+    a = evaluate(make_planner(planner), "small", episodes=3, seed=5, config=config)
+    b = evaluate(make_planner(planner), "small", episodes=3, seed=5, config=config)
     assert a.episodes == b.episodes
     assert (a.visits == b.visits).all()
 
@@ -116,7 +117,7 @@ def test_baseline_cli_writes_a_run_directory(tmp_path, capsys) -> None:
     with (out / "episodes.csv").open() as fh:
         assert [r["seed"] for r in csv.DictReader(fh)] == ["6", "7"]
     config = WarehouseConfig(max_steps=60)
-    direct = run_episodes(make_planner("whca", window=4), "small", 2, seed=6, config=config)
+    direct = evaluate(make_planner("whca", window=4), "small", 2, seed=6, config=config)
     assert printed["episodes"] == direct.episodes
     with (out / "metrics.csv").open() as fh:
         rows = list(csv.DictReader(fh))
