@@ -2,9 +2,9 @@
 
 Modules: ``config`` (TrainConfig, presets), ``networks`` (agent network), ``mixers``
 (QMIX, VDN), ``buffer`` (episode replay), ``envs`` (the batched API, PettingZoo adapter),
-``rollout`` (ε-greedy collection, greedy evaluation), ``learner`` (the loss), ``trainer``
-(the loop and run directory), ``api`` (``train``, ``TrainedRun``), ``cli``
-(``agvmarl train|eval``).
+``rollout`` (ε-greedy collection, the greedy step), ``policy`` (the greedy policy that
+evaluation plays, loading a run's model), ``learner`` (the loss), ``trainer`` (the loop and
+run directory), ``api`` (``train``, ``TrainedRun``), ``cli`` (``agvmarl train|eval``).
 
 The names below are loaded on first use so that ``import agvmarl.learn`` stays cheap.
 """
