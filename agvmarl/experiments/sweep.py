@@ -25,15 +25,16 @@ from typing import Any
 
 import yaml
 
-from agvmarl.config import MAX_RUN_SEED, load_yaml_mapping, parse_override
+from agvmarl.config import load_yaml_mapping, parse_override
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.experiments import signals
-from agvmarl.experiments.runs import layout_name, read_status
+from agvmarl.experiments.runs import layout_name
 from agvmarl.learn.cli import train_argv
 from agvmarl.learn.config import KNOWN_KEYS, preset_names, resolve_config
 from agvmarl.learn.envs import env_factory
 from agvmarl.planners import PLANNERS
 from agvmarl.planners.cli import baseline_argv
+from agvmarl.rundir import MAX_RUN_SEED, files, read_status
 from agvmarl.sim.config import warehouse_config_from_overrides
 from agvmarl.sim.layout import load_layout
 
@@ -234,7 +235,7 @@ def run_state(run_dir: str | Path) -> str:
         return "finished"
     # "running" here means a run that died without saying so (or runs now elsewhere: the
     # per-run lock in run_one guards against that).
-    if state is not None or (run_dir / "config.yaml").is_file():
+    if state is not None or files(run_dir).config.is_file():
         return "resume"
     return "new"
 
@@ -330,7 +331,7 @@ def _never_checkpointed(spec: RunSpec, state: str) -> bool:
     ``train --resume`` refuses it (no checkpoint), a plain ``train`` its ``config.yaml``.
     Planners have no checkpoints: ``baseline`` simply runs again and rewrites its files.
     """
-    last = Path(spec.run_dir) / "checkpoints" / "last.pt"
+    last = files(spec.run_dir).last
     return not spec.is_planner and state == "resume" and not last.is_file()
 
 

@@ -254,7 +254,7 @@ def _train_config(args: argparse.Namespace, out: Path | None) -> TrainConfig:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from agvmarl.learn.config import config_to_yaml
+    from agvmarl.rundir import config_text
 
     if args.out is None and not args.print_config:
         raise ConfigError("--out DIR is required: the run directory (or use --print-config)")
@@ -269,7 +269,7 @@ def run_train(args: argparse.Namespace) -> int:
 
     env = env_factory(cfg.layout, cfg.env)  # a bad layout or env.* option fails here
     if args.print_config:
-        print(config_to_yaml(cfg), end="")
+        print(config_text(to_mapping(cfg)), end="")
         return 0
     assert out is not None
 

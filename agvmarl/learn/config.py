@@ -24,8 +24,9 @@ from typing import Any
 
 import yaml
 
-from agvmarl.config import MAX_RUN_SEED, from_mapping, merge, nest, opt, to_mapping
+from agvmarl.config import from_mapping, merge, nest, opt, to_mapping
 from agvmarl.errors import ConfigError
+from agvmarl.rundir import MAX_RUN_SEED
 
 # Keys an algorithm preset may set; everything else belongs to run presets or --set.
 ALGO_KEYS = frozenset({"mixer", "w_global", "w_local"})
@@ -284,8 +285,3 @@ def resolve_config(
     data = merge(data, overrides)
     data["algo"] = algo
     return from_mapping(TrainConfig, data)
-
-
-def config_to_yaml(cfg: TrainConfig) -> str:
-    """The resolved config as a run's ``config.yaml`` holds it (and ``--print-config`` shows)."""
-    return yaml.safe_dump(to_mapping(cfg), sort_keys=False)

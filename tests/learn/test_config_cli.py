@@ -10,18 +10,18 @@ import pytest
 import yaml
 
 from agvmarl.cli import main
-from agvmarl.config import format_value
+from agvmarl.config import format_value, to_mapping
 from agvmarl.errors import ConfigError
 from agvmarl.learn.config import (
     ALGOS,
     RUN_PRESETS,
     TrainConfig,
     algo_preset,
-    config_to_yaml,
     preset_names,
     resolve_config,
 )
 from agvmarl.learn.mixers import MIXERS
+from agvmarl.rundir import config_text
 from agvmarl.sim.config import WarehouseConfig
 
 
@@ -167,7 +167,7 @@ def test_print_config_prints_the_resolved_config_and_writes_nothing(
     assert main(["train", *args, "--print-config"]) == 0
     out = capsys.readouterr().out
     cfg = resolve_config(algo, preset=preset, overrides=overrides)
-    assert out == config_to_yaml(cfg)  # the text a run's config.yaml gets
+    assert out == config_text(to_mapping(cfg))  # the text a run's config.yaml gets
     assert resolve_config(base=yaml.safe_load(out)) == cfg
     assert list(tmp_path.iterdir()) == []  # no run directory, no file
 
