@@ -24,7 +24,7 @@ from typing import Any
 
 import yaml
 
-from agvmarl.config import from_mapping, merge, nest, opt, to_mapping
+from agvmarl.config import from_mapping, merge, nest, opt
 from agvmarl.errors import ConfigError
 from agvmarl.rundir import MAX_RUN_SEED
 
