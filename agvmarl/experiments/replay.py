@@ -8,8 +8,10 @@ metrics so far are shown for the current frame.
 
 from __future__ import annotations
 
+import html
 import json
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -442,13 +444,25 @@ _HTML = """<!DOCTYPE html>
 """
 
 
+# In JSON strings these are the same characters; in the page they can no longer end the
+# script element (</script>), open a comment or a nested script (<!--, <script>) or start a
+# character reference.
+_SCRIPT_SAFE = str.maketrans({"<": "\\u003c", ">": "\\u003e", "&": "\\u0026"})
+
+
+def script_json(data: Any) -> str:
+    """``data`` as JSON that is safe inside a ``<script>`` element: no ``<``, ``>`` or ``&``."""
+    return json.dumps(data, separators=(",", ":"), allow_nan=False).translate(_SCRIPT_SAFE)
+
+
 def html_page(replay: Replay) -> str:
     """The self-contained HTML player for ``replay`` as a string."""
-    data = json.dumps(compact(replay), separators=(",", ":"), allow_nan=False)
-    # "</" inside the JSON would end the script element early.
-    data = data.replace("</", "<\\/")
-    title = replay.label.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
-    return _HTML.replace("__TITLE__", title).replace("__DATA__", data)
+    fields = {
+        "__TITLE__": html.escape(replay.label),
+        "__DATA__": script_json(compact(replay)),
+    }
+    # One pass: a label holding "__DATA__" stays text and is not replaced in its turn.
+    return re.sub("__TITLE__|__DATA__", lambda m: fields[m.group(0)], _HTML)
 
 
 def write_html(replay: Replay, path: str | Path) -> Path:

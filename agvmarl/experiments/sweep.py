@@ -7,6 +7,9 @@ Each run is one run directory ``OUT/runs/<layout>/<algo>/seed<k>/`` made by one 
 a learner run that stopped before its first checkpoint, which is moved aside and started
 again. The backend only decides where ``run_one`` executes, so the results are the same
 either way.
+
+``<layout>`` is the layout's name in tables and figures (:func:`layout_key`), so two layouts
+of one name are refused, and so is an existing run directory that was run on another layout.
 """
 
 from __future__ import annotations
@@ -28,14 +31,14 @@ import yaml
 from agvmarl.config import MAX_RUN_SEED, load_yaml_mapping, parse_override
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.experiments import signals
-from agvmarl.experiments.runs import layout_name, read_status
+from agvmarl.experiments.runs import layout_name, read_config, read_status
 from agvmarl.learn.cli import train_argv
 from agvmarl.learn.config import KNOWN_KEYS, preset_names, resolve_config
 from agvmarl.learn.envs import env_factory
 from agvmarl.planners import PLANNERS
 from agvmarl.planners.cli import baseline_argv
 from agvmarl.sim.config import warehouse_config_from_overrides
-from agvmarl.sim.layout import load_layout
+from agvmarl.sim.layout import BUILTIN_LAYOUTS, load_layout
 
 # The paper's grid (`agvmarl reproduce`): its four learners, and every planner.
 PAPER_LEARNERS = ("qmix-local", "qmix", "vdn", "iql")
@@ -66,7 +69,7 @@ class RunSpec:
 
     @property
     def name(self) -> str:
-        return f"{Path(self.layout).stem}/{self.algo}/seed{self.seed}"
+        return f"{layout_name(self.layout)}/{self.algo}/seed{self.seed}"
 
 
 RunFn = Callable[[RunSpec], str]
@@ -190,6 +193,81 @@ def algo_dirname(algo: str) -> str:
     return algo.replace(":", "-")
 
 
+def layout_key(layout: str) -> str:
+    """Folder name of a layout's runs, ``OUT/runs/<key>/``: its name in tables and figures
+    (a built-in's name, or a file's stem). ConfigError for a name ``find_runs`` would skip."""
+    key = layout_name(layout)
+    if not key or key.startswith("."):  # a hidden folder holds no runs (runs.find_runs)
+        raise ConfigError(f"layout {layout!r}: its name {key!r} cannot name a runs/ folder")
+    return key
+
+
+def layout_keys(layouts: Sequence[str]) -> dict[str, str]:
+    """``{layout: key}`` for a grid's layouts, or a ConfigError naming two that would share
+    a key: their runs would mix in one folder and one line of every table.
+
+    A layout file named like a built-in layout (``x/small.txt``) is refused too, even with the
+    built-in's cells: tables and figures could not tell it from the built-in's runs.
+    """
+    keys: dict[str, str] = {}  # layout -> key
+    by_key: dict[str, str] = {}  # key -> layout
+    for layout in layouts:
+        key = layout_key(layout)
+        if key in by_key:
+            raise ConfigError(
+                f"--layouts: {by_key[key]!r} and {layout!r} are both named {key!r} "
+                f"(runs/{key}/); rename one of the files"
+            )
+        if key in BUILTIN_LAYOUTS and layout != key:
+            raise ConfigError(
+                f"--layouts: the file {layout!r} is named {key!r} like the built-in layout "
+                f"(runs/{key}/); rename the file"
+            )
+        keys[layout], by_key[key] = key, layout
+    return keys
+
+
+def _same_cells(recorded: str, layout: str) -> str | None:
+    """None when layout spec ``recorded`` gives the cells of ``layout`` (a valid layout);
+    otherwise why not, for a message."""
+    if recorded == layout:  # the same name, or the same file named the same way
+        return None
+    if recorded in BUILTIN_LAYOUTS or layout in BUILTIN_LAYOUTS:
+        return "another layout"
+    try:
+        old = load_layout(recorded)
+    except AgvmarlError:
+        return "a layout that cannot be read from here to compare"
+    new = load_layout(layout)
+    if old.codes.shape == new.codes.shape and (old.codes == new.codes).all():
+        return None  # another path to the same cells (./x.txt, an absolute path, a copy)
+    return "other cells"
+
+
+def recorded_layout_problem(spec: RunSpec) -> str | None:
+    """Why the run directory of ``spec`` cannot be continued or skipped: its ``config.yaml``
+    records another layout than ``spec.layout``. None when it records this one, or none.
+
+    A finished run would be skipped and a started one resumed as if it were this layout's.
+    """
+    run_dir = Path(spec.run_dir)
+    if not (run_dir / "config.yaml").is_file():
+        return None
+    try:
+        recorded = read_config(run_dir).get("layout")
+    except AgvmarlError:  # unreadable: run_state/--resume say what is wrong with it
+        return None
+    if recorded is None:
+        return None
+    why = _same_cells(str(recorded), spec.layout)
+    if why is None:
+        return None
+    return (
+        f"{run_dir} was run on layout {str(recorded)!r}, {why}, not on {spec.layout!r}; "
+        "use another --out (or rename the layout file)"
+    )
+
+
 def build_grid(
     algos: Sequence[str],
     layouts: Sequence[str],
@@ -199,18 +277,22 @@ def build_grid(
     overrides: Sequence[str] = (),
     threads: int | None = None,
 ) -> list[RunSpec]:
-    """All runs of the grid, layouts outermost; validates layouts and ``--set`` syntax."""
+    """All runs of the grid, layouts outermost.
+
+    Validates the layouts, their names (:func:`layout_keys`), ``--set`` syntax, and that no
+    run directory already under ``out`` holds a run of another layout of the same name.
+    """
     for text in overrides:
         parse_override(text)
     for layout in layouts:
         load_layout(layout)  # LayoutError (one line) for a bad name or file
+    keys = layout_keys(layouts)
     root = Path(out).resolve()
     specs = []
     for layout in layouts:
-        lay_dir = layout_name(layout)  # the name plots and tables use
         for algo in algos:
             for seed in seeds:
-                run_dir = root / "runs" / lay_dir / algo_dirname(algo) / f"seed{seed}"
+                run_dir = root / "runs" / keys[layout] / algo_dirname(algo) / f"seed{seed}"
                 specs.append(
                     RunSpec(
                         algo,
@@ -223,6 +305,10 @@ def build_grid(
                         threads,
                     )
                 )
+    for spec in specs:
+        problem = recorded_layout_problem(spec)
+        if problem:
+            raise ConfigError(problem)
     return specs
 
 
@@ -369,6 +455,8 @@ def run_one(spec: RunSpec) -> str:
         # The plan may be stale: another sweep may have started or finished this run since.
         # Only now, under the lock, is the state certain to stay as read.
         state = run_state(run_dir)
+        if state != "new" and (problem := recorded_layout_problem(spec)):
+            raise AgvmarlError(problem)  # another sweep started it on another layout since
         if state == "finished":
             return SKIPPED
         if _never_checkpointed(spec, state):
