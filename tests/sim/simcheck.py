@@ -2,7 +2,9 @@
 
 Everything here reads the core's public state arrays (``pos``, ``heading``, ``status``,
 ``target``, ``loaded``, ``order``, ``shelf_cells()``) and recomputes what must hold with plain
-Python loops over cells given as (row, col).
+Python loops over cells given as (row, col). :func:`run_checked` drives an episode with a
+test policy and checks every step; the simulator tests and the randomized corpus
+(``corpus.py``, ``benchmarks/invariant_corpus.py``) both use it.
 """
 
 from __future__ import annotations
@@ -64,6 +66,8 @@ class Grid:
     def __init__(self, core: WarehouseBatch) -> None:
         self.chars = core.layout.to_text().splitlines()
         self.rows, self.cols = len(self.chars), len(self.chars[0])
+        # greedy_scores' breadth-first distances by (goal, loaded, shelves if loaded)
+        self.distances: dict[tuple, dict] = {}
 
     def ch(self, rc: tuple[int, int]) -> str:
         return self.chars[rc[0]][rc[1]]
@@ -205,11 +209,15 @@ def check_transition(
         should_override = actions[i] != STOP and not masks[i][actions[i]]
         assert overridden[i] == should_override, f"t={before.t}: agv {i} overridden flag"
         moved = after.pos[i] != before.pos[i]
-        assert manhattan(after.pos[i], before.pos[i]) <= 1
+        assert manhattan(after.pos[i], before.pos[i]) <= 1, f"t={before.t}: agv {i} jumped"
         if moved:
-            assert after.heading[i] == move_direction(before.heading[i], actions[i])
+            assert after.heading[i] == move_direction(before.heading[i], actions[i]), (
+                f"t={before.t}: agv {i} moved but heads {after.heading[i]}"
+            )
         else:
-            assert after.heading[i] == before.heading[i]
+            assert after.heading[i] == before.heading[i], (
+                f"t={before.t}: agv {i} turned without moving"
+            )
     # No swaps, checked from positions alone.
     for i in range(n):
         for j in range(i + 1, n):
@@ -221,7 +229,9 @@ def check_transition(
     # A loaded AGV never drives onto a resting shelf.
     for i in range(n):
         if before.loaded[i] and after.pos[i] != before.pos[i]:
-            assert after.pos[i] not in before.shelves
+            assert after.pos[i] not in before.shelves, (
+                f"t={before.t}: loaded agv {i} drove onto a resting shelf at {after.pos[i]}"
+            )
     # Rewards.
     if manhattan_rewards:
         np.testing.assert_allclose(rewards, expected_rewards(before, after), atol=1e-6)
@@ -283,11 +293,166 @@ def greedy_scores(grid: Grid, s: Snap, rng: np.random.Generator) -> np.ndarray:
     """``(N, 5)`` scores: minus the path length left after each action, plus tie noise."""
     n = len(s.pos)
     scores = rng.random((n, 5)) * 0.1
+    shelves = frozenset(s.shelves)
     for i in range(n):
         if s.target[i] is None:
             continue
-        dist = bfs(grid, s.target[i], s.loaded[i], s.shelves)
+        # Unloaded AGVs pass under shelves: their distances depend on the goal alone.
+        key = (s.target[i], s.loaded[i], shelves if s.loaded[i] else None)
+        dist = grid.distances.get(key)
+        if dist is None:
+            dist = grid.distances[key] = bfs(grid, s.target[i], s.loaded[i], s.shelves)
         for a in range(5):
             d = s.pos[i] if a == STOP else step_to(s.pos[i], move_direction(s.heading[i], a))
             scores[i, a] -= dist.get(d, 10_000)
     return scores
+
+
+# ---------------------------------------------------------------------- checked episodes
+# Test policies: "random" ignores every mask, "crowd" and "swap" push AGVs into each other,
+# "state_mask" is valid by the state alone, the others come from choose() (random scores,
+# greedy path scores with ε = 0.3, greedy). "choose_epsilon" (random scores, ε = 0.5) is
+# the corpus's (tests/sim/corpus.py) and not in this tuple, which the tests parametrize over.
+POLICIES = ("random", "crowd", "swap", "state_mask", "choose", "epsilon", "greedy")
+
+
+def policy_actions(
+    policy: str, core: WarehouseBatch, grid: Grid, snaps: list, rng: np.random.Generator
+) -> tuple[np.ndarray, bool]:
+    """Joint actions ``(B, N)`` of a test policy, and whether ``choose`` made them."""
+    B, N = core.num_envs, core.n_agents
+    if policy == "random":  # ignores every mask
+        return rng.integers(0, 5, size=(B, N)), False
+    if policy in ("crowd", "swap"):
+        out = np.zeros((B, N), dtype=np.int64)
+        for b, s in enumerate(snaps):
+            for i in range(N):
+                if policy == "crowd":  # everyone pushes toward the same cell
+                    goal = (grid.rows // 2, grid.cols // 2) if b % 2 == 0 else s.pos[0]
+                else:  # everyone pushes into its nearest neighbour's cell
+                    others = [s.pos[j] for j in range(N) if j != i]
+                    goal = (
+                        min(others, key=lambda p, i=i: manhattan(p, s.pos[i]))
+                        if others
+                        else s.pos[i]
+                    )
+                best = min(
+                    range(5),
+                    key=lambda a, i=i, goal=goal, s=s: (
+                        manhattan(
+                            s.pos[i]
+                            if a == STOP
+                            else step_to(s.pos[i], move_direction(s.heading[i], a)),
+                            goal,
+                        ),
+                        rng.random(),
+                    ),
+                )
+                out[b, i] = best
+        return out, False
+    if policy == "state_mask":  # valid by the state alone, not necessarily sequentially
+        mask = core.state_mask()
+        scores = np.where(mask, rng.random(mask.shape), -1.0)
+        return scores.argmax(axis=2), False
+    if policy == "choose":
+        actions, _ = core.choose(rng.random((B, N, 5)))
+        return actions, True
+    if policy == "choose_epsilon":
+        actions, _ = core.choose(rng.random((B, N, 5)), epsilon=0.5, rng=rng)
+        return actions, True
+    if policy not in ("epsilon", "greedy"):
+        raise ValueError(f"unknown test policy {policy!r}")
+    scores = np.stack([greedy_scores(grid, s, rng) for s in snaps])
+    actions, _ = core.choose(scores, epsilon=0.3 if policy == "epsilon" else 0.0, rng=rng)
+    return actions, True
+
+
+def run_checked(
+    core: WarehouseBatch, policy: str, steps: int, seed: int, orders: str = "core"
+) -> dict:
+    """Run ``steps`` steps of ``policy`` from ``reset(seed)``, checking every transition.
+
+    ``orders="core"`` steps in the core's commit order; ``"random"`` passes a fresh random
+    permutation per environment to ``step(order=...)``, so actions from ``choose`` may be
+    overridden too. Returns ``(B,)`` arrays ``deliveries`` and ``overridden`` and the count of
+    ``agent_steps`` checked (env steps x B x N).
+    """
+    if orders not in ("core", "random"):
+        raise ValueError(f"orders must be 'core' or 'random', got {orders!r}")
+    rng = np.random.default_rng(seed)
+    core.reset(seed=seed)
+    grid = Grid(core)
+    B, N = core.num_envs, core.n_agents
+    n_shelves = int(core.layout.shelf_cells.size)
+    pick_steps = core.config.pick_steps
+    snaps = [snap(core, b) for b in range(B)]
+    for s in snaps:
+        check_state(grid, s, n_shelves)
+    visits = np.zeros((B, grid.rows, grid.cols))
+    for b, s in enumerate(snaps):
+        for p in s.pos:
+            visits[b][p] += 1
+    picking = [[0] * N for _ in range(B)]
+    deliveries = np.zeros(B)
+    total_overridden = np.zeros(B)
+    reward_sum = np.zeros(B)  # in units of 1/n
+    taken = 0
+    for _ in range(steps):
+        actions, chosen = policy_actions(policy, core, grid, snaps, rng)
+        order = None
+        if orders == "random":
+            order = np.argsort(rng.random((B, N)), axis=1)
+            for b, s in enumerate(snaps):
+                s.order = order[b].tolist()  # the order the reference replays
+        result = core.step(actions, order=order)
+        taken += 1
+        new = [snap(core, b) for b in range(B)]
+        if chosen and order is None:
+            assert not result.overridden.any(), "an action chosen by choose() was overridden"
+        manhattan_rewards = core.config.distance == "manhattan"
+        for b in range(B):
+            check_state(grid, new[b], n_shelves)
+            deliveries[b] += check_transition(
+                grid,
+                snaps[b],
+                new[b],
+                actions[b].tolist(),
+                result.overridden[b].tolist(),
+                result.rewards[b],
+                pick_steps,
+                picking[b],
+                manhattan_rewards,
+            )
+            for p in new[b].pos:
+                visits[b][p] += 1
+        # SPEC §6: the global reward is the sum of the ±1/n rewards, in [-1, +1], rounded once.
+        signs = np.rint(result.rewards.astype(np.float64) * N)
+        np.testing.assert_array_equal(
+            result.global_reward, (signs.sum(axis=1) / N).astype(np.float32)
+        )
+        assert np.abs(result.global_reward).max() <= 1.0
+        reward_sum += signs.sum(axis=1)
+        total_overridden += result.overridden.sum(axis=1)
+        snaps = new
+        if result.truncated.all():
+            break
+    metrics = core.episode_metrics()
+    np.testing.assert_array_equal(metrics["deliveries"], deliveries)
+    np.testing.assert_array_equal(metrics["overridden_actions"], total_overridden)
+    np.testing.assert_allclose(metrics["episode_reward"], reward_sum / N, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(metrics["collisions"], 0)
+    np.testing.assert_array_equal(metrics["visits"], visits)
+    # State normalisation (SPEC §5): visits / (AGVs * (t + 1)), zero-padded.
+    state = core.state()
+    H, W = grid.rows, grid.cols
+    t = core.t.astype(float)
+    np.testing.assert_allclose(
+        state[:, 0, :H, :W], visits / (N * (t[:, None, None] + 1)), rtol=1e-6
+    )
+    assert not state[:, 0, H:, :].any() and not state[:, 0, :, W:].any()
+    np.testing.assert_allclose(state[:, 0].sum(axis=(1, 2)), 1.0, rtol=1e-5)
+    return {
+        "deliveries": deliveries,
+        "overridden": total_overridden,
+        "agent_steps": taken * B * N,
+    }

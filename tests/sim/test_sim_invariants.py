@@ -11,14 +11,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from simcheck import (
     DELTA,
+    POLICIES,
     STOP,
     Grid,
-    check_state,
-    check_transition,
     greedy_scores,
-    manhattan,
     move_direction,
     reference_masks,
+    run_checked,
     snap,
     step_to,
 )
@@ -26,128 +25,11 @@ from simcheck import (
 from agvmarl.sim.core import WarehouseBatch
 from agvmarl.sim.layout import Layout, parse_layout
 
-POLICIES = ("random", "crowd", "swap", "state_mask", "choose", "epsilon", "greedy")
 SLOW = settings(
     max_examples=12,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
-
-
-def _actions(
-    policy: str, core: WarehouseBatch, grid: Grid, snaps: list, rng: np.random.Generator
-) -> tuple[np.ndarray, bool]:
-    """Joint actions ``(B, N)`` of a test policy, and whether ``choose`` made them."""
-    B, N = core.num_envs, core.n_agents
-    if policy == "random":  # ignores every mask
-        return rng.integers(0, 5, size=(B, N)), False
-    if policy in ("crowd", "swap"):
-        out = np.zeros((B, N), dtype=np.int64)
-        for b, s in enumerate(snaps):
-            for i in range(N):
-                if policy == "crowd":  # everyone pushes toward the same cell
-                    goal = (grid.rows // 2, grid.cols // 2) if b % 2 == 0 else s.pos[0]
-                else:  # everyone pushes into its nearest neighbour's cell
-                    others = [s.pos[j] for j in range(N) if j != i]
-                    goal = (
-                        min(others, key=lambda p, i=i: manhattan(p, s.pos[i]))
-                        if others
-                        else s.pos[i]
-                    )
-                best = min(
-                    range(5),
-                    key=lambda a, i=i, goal=goal, s=s: (
-                        manhattan(
-                            s.pos[i]
-                            if a == STOP
-                            else step_to(s.pos[i], move_direction(s.heading[i], a)),
-                            goal,
-                        ),
-                        rng.random(),
-                    ),
-                )
-                out[b, i] = best
-        return out, False
-    if policy == "state_mask":  # valid by the state alone, not necessarily sequentially
-        mask = core.state_mask()
-        scores = np.where(mask, rng.random(mask.shape), -1.0)
-        return scores.argmax(axis=2), False
-    if policy == "choose":
-        actions, _ = core.choose(rng.random((B, N, 5)))
-        return actions, True
-    scores = np.stack([greedy_scores(grid, s, rng) for s in snaps])
-    actions, _ = core.choose(scores, epsilon=0.3 if policy == "epsilon" else 0.0, rng=rng)
-    return actions, True
-
-
-def run_checked(core: WarehouseBatch, policy: str, steps: int, seed: int) -> dict:
-    """Run ``steps`` steps of ``policy`` from ``reset(seed)``, checking every transition."""
-    rng = np.random.default_rng(seed)
-    core.reset(seed=seed)
-    grid = Grid(core)
-    B, N = core.num_envs, core.n_agents
-    n_shelves = int(core.layout.shelf_cells.size)
-    pick_steps = core.config.pick_steps
-    snaps = [snap(core, b) for b in range(B)]
-    for s in snaps:
-        check_state(grid, s, n_shelves)
-    visits = np.zeros((B, grid.rows, grid.cols))
-    for b, s in enumerate(snaps):
-        for p in s.pos:
-            visits[b][p] += 1
-    picking = [[0] * N for _ in range(B)]
-    deliveries = np.zeros(B)
-    total_overridden = np.zeros(B)
-    reward_sum = np.zeros(B)  # in units of 1/n
-    for _ in range(steps):
-        actions, chosen = _actions(policy, core, grid, snaps, rng)
-        result = core.step(actions)
-        new = [snap(core, b) for b in range(B)]
-        if chosen:
-            assert not result.overridden.any(), "an action chosen by choose() was overridden"
-        manhattan_rewards = core.config.distance == "manhattan"
-        for b in range(B):
-            check_state(grid, new[b], n_shelves)
-            deliveries[b] += check_transition(
-                grid,
-                snaps[b],
-                new[b],
-                actions[b].tolist(),
-                result.overridden[b].tolist(),
-                result.rewards[b],
-                pick_steps,
-                picking[b],
-                manhattan_rewards,
-            )
-            for p in new[b].pos:
-                visits[b][p] += 1
-        # SPEC §6: the global reward is the sum of the ±1/n rewards, in [-1, +1], rounded once.
-        signs = np.rint(result.rewards.astype(np.float64) * N)
-        np.testing.assert_array_equal(
-            result.global_reward, (signs.sum(axis=1) / N).astype(np.float32)
-        )
-        assert np.abs(result.global_reward).max() <= 1.0
-        reward_sum += signs.sum(axis=1)
-        total_overridden += result.overridden.sum(axis=1)
-        snaps = new
-        if result.truncated.all():
-            break
-    metrics = core.episode_metrics()
-    np.testing.assert_array_equal(metrics["deliveries"], deliveries)
-    np.testing.assert_array_equal(metrics["overridden_actions"], total_overridden)
-    np.testing.assert_allclose(metrics["episode_reward"], reward_sum / N, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(metrics["collisions"], 0)
-    np.testing.assert_array_equal(metrics["visits"], visits)
-    # State normalisation (SPEC §5): visits / (AGVs * (t + 1)), zero-padded.
-    state = core.state()
-    H, W = grid.rows, grid.cols
-    t = core.t.astype(float)
-    np.testing.assert_allclose(
-        state[:, 0, :H, :W], visits / (N * (t[:, None, None] + 1)), rtol=1e-6
-    )
-    assert not state[:, 0, H:, :].any() and not state[:, 0, :, W:].any()
-    np.testing.assert_allclose(state[:, 0].sum(axis=(1, 2)), 1.0, rtol=1e-5)
-    return {"deliveries": deliveries, "overridden": total_overridden}
 
 
 @SLOW
