@@ -12,6 +12,8 @@ A run directory holds one learner or planner run::
     RUN/tb/                    learners: TensorBoard scalars
     RUN/checkpoints/model.pt   learners: the networks, their shapes and config (small)
     RUN/checkpoints/last.pt    learners: everything to continue training exactly (--resume)
+    RUN/checkpoints/*.sha256   learners: the SHA-256 of model.pt and last.pt, checked on load
+    RUN/.lock                  the lock of the process writing the run (see lock_run)
 
 Learners, planners and the experiment layer all read and write run directories through this
 module. It needs only the simulator's metric names, so every layer may import it.
@@ -19,12 +21,15 @@ module. It needs only the simulator's metric names, so every layer may import it
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import os
+import socket
+import time
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +49,7 @@ TENSORBOARD_DIR = "tb"
 CHECKPOINT_DIR = "checkpoints"
 MODEL_FILE = "model.pt"
 LAST_FILE = "last.pt"
+LOCK_FILE = ".lock"
 # What of a run directory is kept in a repository (agvmarl collect): small text files.
 KEPT_FILES = (CONFIG_FILE, METRICS_FILE, STATUS_FILE)
 
@@ -92,6 +98,19 @@ def files(run_dir: str | Path) -> RunFiles:
     return RunFiles(Path(run_dir))
 
 
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``path`` through ``path.tmp`` and a rename: a reader never sees half a file, and
+    a failed write (a full disk) leaves the old file and no temporary one."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise
+
+
 # ------------------------------------------------------------------------------- metrics
 # The first columns of every metrics.csv: where in training each evaluation was made.
 BOOKKEEPING_COLUMNS = ("training_step", "env_steps", "wall_time_s")
@@ -119,13 +138,19 @@ def append_metrics(
     is missing or empty). A column a row lacks is NaN; floats are written in full, or
     rounded to ``digits`` decimals."""
     path = files(run_dir).metrics
-    new = not path.is_file() or path.stat().st_size == 0
-    with path.open("a", newline="") as fh:
-        writer = csv.writer(fh)
-        if new:
-            writer.writerow(columns)
-        for row in rows:
-            writer.writerow([_cell(row.get(k, math.nan), digits) for k in columns])
+    size = path.stat().st_size if path.is_file() else 0
+    try:
+        with path.open("a", newline="") as fh:
+            writer = csv.writer(fh)
+            if size == 0:
+                writer.writerow(columns)
+            for row in rows:
+                writer.writerow([_cell(row.get(k, math.nan), digits) for k in columns])
+    except BaseException:
+        # A full disk may have let half a row in: cut the file back to its last whole row.
+        with contextlib.suppress(OSError):
+            os.truncate(path, size)
+        raise
 
 
 def write_metrics(
@@ -139,19 +164,49 @@ def write_metrics(
     append_metrics(run_dir, columns, rows, digits)
 
 
-def truncate_metrics(run_dir: str | Path, last_step: int) -> None:
+def truncate_metrics(run_dir: str | Path, last_step: int) -> list[str]:
     """Drop the rows of ``metrics.csv`` after training step ``last_step`` (a resumed run
-    recomputes them from its checkpoint)."""
+    recomputes them from its checkpoint), and any damaged row: a last line without its line
+    end (a process killed while writing it), or one of the wrong width or without a step.
+
+    Returns one warning per damaged row dropped. The file is rewritten atomically.
+    """
     path = files(run_dir).metrics
     if not path.exists():
-        return
+        return []
     with path.open(newline="") as f:
-        rows = list(csv.reader(f))
+        text = f.read()
+    lines = text.splitlines(keepends=True)
+    warnings = []
+    if lines and not lines[-1].endswith(("\n", "\r")):
+        warnings.append(f"{path}: line {len(lines)}: dropped a half-written row {lines[-1]!r}")
+        lines.pop()
+    rows = list(csv.reader(lines))
     if not rows:
-        return
-    keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= last_step]
-    with path.open("w", newline="") as f:
-        csv.writer(f).writerows(keep)
+        path.unlink()
+        return warnings
+    keep = [rows[0]]
+    for number, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        try:
+            step = int(row[0])
+        except ValueError:
+            step = None
+        if step is None or len(row) != len(rows[0]):
+            warnings.append(f"{path}: line {number}: dropped a damaged row {','.join(row)!r}")
+        elif step <= last_step:
+            keep.append(row)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with tmp.open("w", newline="") as f:
+            csv.writer(f).writerows(keep)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise
+    return warnings
 
 
 def _to_float(text: str) -> float:
@@ -220,14 +275,19 @@ def write_episodes(
 # --------------------------------------------------------------------------------- status
 # The states a run's status.json names.
 STATES = {
-    "running": "training now, or died without saying so",
-    "interrupted": "stopped (Ctrl-C, SIGTERM, an error) after checkpointing; can be resumed",
+    "running": "training now, or killed without saying so (then RUN/.lock has no holder)",
+    "interrupted": "stopped (Ctrl-C, SIGTERM) after checkpointing, or found killed; resumable",
+    "failed": "stopped by an error (divergence, a full disk, ...), named by 'reason'; "
+    "resumable from its last good checkpoint",
     "finished": "done: its last evaluations are final performance",
 }
 # What read_status reports for a status.json that is there but damaged.
 UNREADABLE = "unreadable"
 # States whose last evaluations are not final performance.
-UNFINISHED_STATES = ("running", "interrupted", UNREADABLE)
+UNFINISHED_STATES = ("running", "interrupted", "failed", UNREADABLE)
+# Exit codes of `agvmarl train` stopped by SIGINT (Ctrl-C) or SIGTERM: 128 + the signal's
+# number, as shells report a process a signal ended.
+INTERRUPTED_EXIT_CODES = (130, 143)
 
 
 def read_status(run_dir: str | Path) -> dict[str, Any]:
@@ -259,10 +319,138 @@ def write_status(run_dir: str | Path, status: Mapping[str, Any]) -> None:
     ``status["state"]`` must be one of :data:`STATES`."""
     if status.get("state") not in STATES:
         raise ValueError(f"status state must be one of {', '.join(STATES)}: {status!r}")
-    path = files(run_dir).status
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(status, indent=2) + "\n")
-    os.replace(tmp, path)
+    write_text_atomic(files(run_dir).status, json.dumps(status, indent=2) + "\n")
+
+
+# ----------------------------------------------------------------------------------- lock
+# The environment variable through which a process hands the lock it holds to the command it
+# starts (a sweep to its `agvmarl train`): the descriptor number of the open lock file.
+LOCK_FD_ENV = "AGVMARL_RUN_LOCK_FD"
+
+
+class RunInUse(AgvmarlError):
+    """A run directory another live process writes (it holds ``RUN/.lock``)."""
+
+
+@dataclass
+class RunLock:
+    """The lock on a run directory this process holds (see :func:`lock_run`).
+
+    ``previous``: what the lock file said of the process that held it last (``pid``,
+    ``host``, ``command``, ``started``; empty if none); ``found_killed``: the warning when
+    that process was found to have died while its ``status.json`` said ``running``.
+    """
+
+    run_dir: Path
+    fd: int
+    previous: dict[str, Any] = field(default_factory=dict)
+    found_killed: str | None = None
+
+    def release(self) -> None:
+        """Close the lock file. Closing, not unlocking: a child given the descriptor
+        (:data:`LOCK_FD_ENV`) keeps the lock for as long as it runs."""
+        if self.fd >= 0:
+            with contextlib.suppress(OSError):
+                os.close(self.fd)
+            self.fd = -1
+
+    def __del__(self) -> None:  # a lock forgotten (e.g. a Trainer never run) goes with it
+        self.release()
+
+    def __enter__(self) -> RunLock:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def _holder(info: Mapping[str, Any]) -> str:
+    """``pid 12 on host, agvmarl train since 2024-05-01 10:00:00`` from a lock file's info."""
+    if not info.get("pid"):
+        return "a process that has not yet said which"
+    text = f"pid {info['pid']} on {info.get('host', '?')}"
+    if info.get("command"):
+        text += f", {info['command']}"
+    if info.get("started"):
+        text += f" since {info['started']}"
+    return text
+
+
+def _read_lock_info(fd: int) -> dict[str, Any]:
+    with contextlib.suppress(OSError, ValueError):
+        data = json.loads(os.pread(fd, 4096, 0).decode())
+        if isinstance(data, dict):
+            return data
+    return {}
+
+
+def _inherited_lock_fd(path: Path) -> int | None:
+    """The descriptor of ``path`` that the process which started us handed down, if any."""
+    text = os.environ.get(LOCK_FD_ENV, "")
+    if not text.isdigit():
+        return None
+    with contextlib.suppress(OSError):
+        mine, ours = os.fstat(int(text)), os.stat(path)
+        if (mine.st_dev, mine.st_ino) == (ours.st_dev, ours.st_ino):
+            return int(text)
+    return None
+
+
+def lock_run(run_dir: str | Path, command: str) -> RunLock:
+    """Lock ``run_dir`` (created if missing) for this process, so that no two processes write
+    one run directory; RunInUse, naming the holder, if another live process has it.
+
+    The lock is an advisory ``flock`` on ``RUN/.lock`` (Linux; other POSIX systems too): the
+    kernel drops it when its holder exits, however it exits, so a killed run never leaves a
+    stale lock. Its holder writes its pid, host, ``command`` and start time into the file.
+    A process started with :data:`LOCK_FD_ENV` naming its parent's descriptor of this file
+    takes the lock over instead (the lock stays held in between).
+
+    A ``status.json`` that says ``running`` while nobody held the lock belongs to a process
+    that was killed (SIGKILL, out of memory): it is rewritten as ``interrupted``, and
+    :attr:`RunLock.found_killed` says so.
+    """
+    import fcntl
+
+    root = Path(run_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / LOCK_FILE
+    inherited = _inherited_lock_fd(path) if path.exists() else None
+    # Not opened with truncation: the holder's details must stay readable to the refused.
+    fd = inherited if inherited is not None else os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        holder = _holder(_read_lock_info(fd))
+        os.close(fd)
+        raise RunInUse(
+            f"{root} is in use by another process ({holder}); a second one writing there "
+            "would mix up both runs: wait for it to end, or stop it"
+        ) from None
+    lock = RunLock(root, fd, _read_lock_info(fd))
+    try:
+        info = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "command": command,
+            "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+        }
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
+        if inherited is None and read_status(root).get("state") == "running":
+            who = f" ({_holder(lock.previous)})" if lock.previous.get("pid") else ""
+            lock.found_killed = (
+                f"{root}: the process that ran it{who} ended without updating status.json "
+                "(killed: SIGKILL, out of memory, a reboot?)"
+            )
+            status = read_status(root)
+            write_status(root, {**status, "state": "interrupted", "reason": lock.found_killed})
+    except OSError:
+        pass  # the lock is what matters; a read-only or full disk fails the writes to come
+    except BaseException:
+        lock.release()
+        raise
+    return lock
 
 
 # --------------------------------------------------------------------------------- config
@@ -283,7 +471,7 @@ def write_config(run_dir: str | Path, config: Mapping[str, Any]) -> None:
     """Write ``config.yaml`` (:func:`config_text`) into ``run_dir``, creating it."""
     root = Path(run_dir)
     root.mkdir(parents=True, exist_ok=True)
-    files(root).config.write_text(config_text(config))
+    write_text_atomic(files(root).config, config_text(config))
 
 
 # ---------------------------------------------------------------------------------- seeds
@@ -330,8 +518,11 @@ __all__ = [
     "EVAL_OFFSET",
     "FINAL_EVAL_EPISODE",
     "HELD_OUT_SEED",
+    "INTERRUPTED_EXIT_CODES",
     "KEPT_FILES",
     "LAST_FILE",
+    "LOCK_FD_ENV",
+    "LOCK_FILE",
     "MAX_RUN_SEED",
     "METRICS_FILE",
     "METRIC_COLUMNS",
@@ -343,10 +534,13 @@ __all__ = [
     "UNFINISHED_STATES",
     "UNREADABLE",
     "RunFiles",
+    "RunInUse",
+    "RunLock",
     "append_metrics",
     "eval_seeds",
     "files",
     "first_episode_seed",
+    "lock_run",
     "read_config",
     "read_metrics",
     "read_status",
@@ -357,4 +551,5 @@ __all__ = [
     "write_episodes",
     "write_metrics",
     "write_status",
+    "write_text_atomic",
 ]

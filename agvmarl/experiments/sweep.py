@@ -34,7 +34,15 @@ from agvmarl.learn.config import KNOWN_KEYS, preset_names, resolve_config
 from agvmarl.learn.envs import env_factory
 from agvmarl.planners import PLANNERS
 from agvmarl.planners.cli import baseline_argv
-from agvmarl.rundir import MAX_RUN_SEED, files, read_status
+from agvmarl.rundir import (
+    INTERRUPTED_EXIT_CODES,
+    LOCK_FD_ENV,
+    LOCK_FILE,
+    MAX_RUN_SEED,
+    files,
+    lock_run,
+    read_status,
+)
 from agvmarl.sim.config import warehouse_config_from_overrides
 from agvmarl.sim.layout import load_layout
 
@@ -294,29 +302,21 @@ def _overrides_for(spec: RunSpec) -> list[str]:
     return [text[len("env.") :] for text in spec.overrides if text.startswith("env.")]
 
 
-LOCK_NAME = ".sweep.lock"
+LOCK_NAME = LOCK_FILE
 
 
 @contextlib.contextmanager
 def _run_lock(run_dir: Path) -> Iterator[int]:
-    """An exclusive lock on the run directory, so two sweeps never run the same run.
+    """The run directory's lock (:func:`agvmarl.rundir.lock_run`, the one ``train`` and
+    ``baseline`` take too), so two sweeps never run the same run.
 
-    Yields the lock's file descriptor, which ``run_one`` hands down to the run's process:
-    an flock belongs to the open file and lasts until every process holding it has closed
-    it, so the lock lives as long as the run does, even when the sweep dies without
-    cleaning up (SIGKILL, an OOM kill).
+    Yields the lock's file descriptor, which ``run_one`` hands down to the run's process
+    (which takes the lock over, see LOCK_FD_ENV): an flock belongs to the open file and
+    lasts until every process holding it has closed it, so the lock lives as long as the
+    run does, even when the sweep dies without cleaning up (SIGKILL, an OOM kill).
     """
-    import fcntl
-
-    run_dir.mkdir(parents=True, exist_ok=True)
-    with (run_dir / LOCK_NAME).open("w") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            raise AgvmarlError(f"{run_dir}: another process is running this run") from exc
-        # No LOCK_UN on the way out: it would release a still running child's lock too.
-        # Closing our descriptor leaves the lock to whoever still holds it.
-        yield fh.fileno()
+    with lock_run(run_dir, "agvmarl sweep") as lock:
+        yield lock.fd
 
 
 # What run_one returns for a run another sweep finished after this one planned it.
@@ -367,6 +367,7 @@ def run_one(spec: RunSpec) -> str:
         for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
             env.setdefault(var, str(spec.threads))
     with _run_lock(run_dir) as lock_fd:
+        env[LOCK_FD_ENV] = str(lock_fd)
         # The plan may be stale: another sweep may have started or finished this run since.
         # Only now, under the lock, is the state certain to stay as read.
         state = run_state(run_dir)
@@ -406,14 +407,17 @@ def run_one(spec: RunSpec) -> str:
             except KeyboardInterrupt:
                 signals.stop_child(proc)
                 raise
-    if proc.returncode != 0:
+    state = str(read_status(run_dir).get("state", "unknown"))
+    # A run stopped by a signal (not the sweep's: that raised above) exits 130 or 143.
+    stopped = proc.returncode in INTERRUPTED_EXIT_CODES and state == "interrupted"
+    if proc.returncode != 0 and not stopped:
         tail = log_path.read_text(errors="replace").strip().splitlines()[-1:]
         raise AgvmarlError(
             f"{spec.name}: agvmarl {argv[0]} exited with {proc.returncode}"
             + (f": {tail[0]}" if tail else "")
             + f" (see {log_path})"
         )
-    return str(read_status(run_dir).get("state", "unknown"))
+    return state
 
 
 # ---------------------------------------------------------------------------- many runs

@@ -131,8 +131,13 @@ def train(
             disagrees with the argument of that name is refused.
         out: the run directory (default ``runs/<algo>-<env>-s<seed>-<time>``).
         preset: a run preset (``quick``, ``paper``) applied before ``config``.
-        resume: continue the run in ``out`` from its last checkpoint.
+        resume: continue the run in ``out`` from its last checkpoint (a run that stopped
+            before its first one starts over).
         progress: show a progress bar.
+
+    Raises :class:`agvmarl.learn.trainer.TrainingFailed` (one line; the run is marked failed
+    and keeps its last good checkpoint) if the run diverges or cannot write its files, and
+    :class:`agvmarl.rundir.RunInUse` if another process is writing ``out``.
     """
     layout = env_fn if isinstance(env_fn, str) else None
     if isinstance(config, TrainConfig):

@@ -52,7 +52,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--device", default=None, help="cpu (default), cuda, cuda:1, ...")
     p.add_argument(
-        "--resume", action="store_true", help="continue the run in --out from its last checkpoint"
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its last checkpoint (one that stopped before "
+        f"its first starts over); --set may change {', '.join(sorted(RESUME_MAY_CHANGE))}",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -187,8 +190,21 @@ def config_help() -> str:
     return "\n".join(lines)
 
 
-# What a resumed run may change: how long it trains and where, not what it learns.
-RESUME_MAY_CHANGE = frozenset({"total_steps", "device", "threads", "log_every", "checkpoint_every"})
+# What a resumed run may change: how long it trains and where, and how the optimiser steps
+# (a run that diverged goes on from its last good checkpoint with a lower lr), not what it
+# learns from. A change is recorded in status.json (config_changes) with its training step.
+RESUME_MAY_CHANGE = frozenset(
+    {
+        "total_steps",
+        "device",
+        "threads",
+        "log_every",
+        "checkpoint_every",
+        "lr",
+        "adam_eps",
+        "grad_clip",
+    }
+)
 
 
 def _differences(
@@ -282,7 +298,11 @@ def run_train(args: argparse.Namespace) -> int:
         resume=args.resume,
         progress=not args.no_progress,
     )
-    status = trainer.run()
+    try:
+        status = trainer.run()  # TrainingFailed (one line, exit code 2) if it fails
+    except KeyboardInterrupt:  # a second Ctrl-C: checkpointed all the same
+        print(f"agvmarl: interrupted; continue with: agvmarl train --out {out} --resume")
+        return _interrupted_exit_code(trainer.stop_signal)
     last = status.get("last_eval", {})
     print(
         f"{status['state']}: {cfg.algo} on {cfg.layout}, {status['training_step']} training "
@@ -294,7 +314,16 @@ def run_train(args: argparse.Namespace) -> int:
     print(f"results: {out}/metrics.csv, {out}/tb, {out}/checkpoints")
     if status["state"] == "interrupted":
         print(f"continue with: agvmarl train --out {out} --resume")
+        return _interrupted_exit_code(trainer.stop_signal)
     return 0
+
+
+def _interrupted_exit_code(signum: int | None) -> int:
+    """128 + the signal that stopped the run (130 for Ctrl-C, 143 for SIGTERM), as a shell
+    reports a process a signal ended: scripts and schedulers see that it did not finish."""
+    import signal
+
+    return 128 + int(signum if signum is not None else signal.SIGINT)
 
 
 def run_eval(args: argparse.Namespace) -> int:

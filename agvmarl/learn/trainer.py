@@ -13,6 +13,16 @@ the networks; ``last.pt``, everything, for ``--resume``).
 Ctrl-C (SIGINT) finishes the current training step, saves ``last.pt`` and marks the run
 interrupted; resuming continues exactly where it stopped (same results as a run that was
 never interrupted, for environments that can be pickled, like ours).
+
+Nothing is lost, nothing mixed up (docs/learners.md, "Checkpoints and resuming"):
+
+* the run directory is locked while a trainer writes it (:func:`agvmarl.rundir.lock_run`);
+* a run that diverges (a NaN or infinite loss, Q-value or gradient) or cannot write its
+  files (a full disk) stops with a :class:`TrainingFailed`, marks ``status.json`` failed with
+  the reason, and keeps its last good checkpoint: no checkpoint is written after the error,
+  and none ever holds non-finite parameters;
+* a run that stopped before its first checkpoint is started over, by ``train`` or
+  ``train --resume``.
 """
 
 from __future__ import annotations
@@ -20,7 +30,9 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import shutil
 import signal
+import sys
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -33,7 +45,7 @@ import torch
 
 from agvmarl import rundir
 from agvmarl.config import from_mapping, to_mapping
-from agvmarl.errors import CheckpointError, ConfigError
+from agvmarl.errors import AgvmarlError, CheckpointError, ConfigError
 from agvmarl.learn import checkpoint as ckpt
 from agvmarl.learn.buffer import Chunks, EpisodeBuffer
 from agvmarl.learn.config import TrainConfig
@@ -43,6 +55,16 @@ from agvmarl.learn.policy import EVAL_MAX_STEPS, LearnedPolicy
 from agvmarl.learn.rollout import Collector
 from agvmarl.provenance import software_versions
 from agvmarl.sim.episodes import EvalResult, evaluate
+
+
+class TrainingFailed(AgvmarlError):
+    """A run stopped by an error it cannot train on from: it diverged, or a file could not
+    be written. ``status.json`` says ``failed`` with the same message as ``reason``; the last
+    good checkpoint is kept, so ``--resume`` continues from there."""
+
+
+def _warn(text: str) -> None:
+    print(f"agvmarl: warning: {text}", file=sys.stderr, flush=True)
 
 
 def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
@@ -82,6 +104,7 @@ class StopRequest:
 
     def __init__(self) -> None:
         self.requested = False
+        self.signum: int | None = None  # the last stop signal received
         self._old: dict[int, Any] = {}
 
     def __enter__(self) -> StopRequest:
@@ -91,6 +114,7 @@ class StopRequest:
         return self
 
     def _handle(self, signum: int, frame: Any) -> None:
+        self.signum = signum
         if self.requested:
             raise KeyboardInterrupt
         self.requested = True
@@ -107,7 +131,8 @@ class Trainer:
     Args:
         cfg: the resolved config.
         env: how to build the environment batches.
-        out: the run directory (created; must be empty/new unless ``resume``).
+        out: the run directory (created and locked; must hold no run unless ``resume``,
+            except one that stopped before its first checkpoint, which is started over).
         resume: continue from ``out/checkpoints/last.pt``.
         progress: show a rich progress bar.
     """
@@ -124,11 +149,59 @@ class Trainer:
         self.progress = progress
         self.device = ckpt.resolve_device(cfg.device)
         self.files = rundir.files(self.out)
-        if resume:
-            if not self.files.last.is_file():
+        if resume and not self.out.is_dir():
+            raise CheckpointError(f"{self.files.last}: no checkpoint to resume")
+        # Before anything is read: what is there stays so while we hold the lock.
+        self._lock = rundir.lock_run(self.out, "agvmarl train")
+        try:
+            resume = self._check_out(resume)
+            self._build(resume)
+        except BaseException:
+            self._lock.release()
+            raise
+
+    def _check_out(self, resume: bool) -> bool:
+        """Whether to resume: refuse an ``out`` that holds another run, start over one that
+        stopped before its first checkpoint (nothing to resume there)."""
+        if self._lock.found_killed:
+            _warn(self._lock.found_killed)
+        if self.files.last.is_file():
+            if not resume:
+                raise ConfigError(f"{self.out} already holds a run; use --resume or another --out")
+            return True
+        state = self._unfinished_attempt()
+        if state is None:  # nothing there
+            if resume:
                 raise CheckpointError(f"{self.files.last}: no checkpoint to resume")
-        elif self.files.config.exists():
+            return False
+        _warn(
+            f"{self.out}: the run there stopped before its first checkpoint ({state}); "
+            "starting it over"
+        )
+        for path in (self.files.config, self.files.status, self.files.metrics):
+            path.unlink(missing_ok=True)
+        for folder in (self.files.tensorboard, self.files.checkpoints):
+            if folder.is_dir():
+                shutil.rmtree(folder)
+        return False
+
+    def _unfinished_attempt(self) -> str | None:
+        """The state of the learner run in ``out`` that never wrote a checkpoint; None if
+        ``out`` holds no run; ConfigError if it holds what is not a learner run of ours
+        (a planner run, someone's own ``config.yaml``), which is never replaced."""
+        f = self.files
+        if not any(p.exists() for p in (f.config, f.status, f.metrics, f.checkpoints)):
+            return None
+        try:
+            config = rundir.read_config(self.out)
+        except AgvmarlError:
+            config = {}
+        if "algo" not in config or not set(config) <= set(TrainConfig.__dataclass_fields__):
             raise ConfigError(f"{self.out} already holds a run; use --resume or another --out")
+        return str(rundir.read_status(self.out).get("state", "no status.json"))
+
+    def _build(self, resume: bool) -> None:
+        cfg, env = self.cfg, self.spec
         torch.set_num_threads(cfg.torch_threads())
         torch.manual_seed(cfg.seed)
         self.env = env.make(cfg.num_envs)
@@ -172,11 +245,21 @@ class Trainer:
         self.last_eval: dict[str, float] = {}
         self.last_stats: dict[str, float] = {}
         self.exact_resume = True
+        self.checkpoint_step: int | None = None  # the training step last.pt holds
+        # Config keys a resume changed (e.g. a lower lr after a divergence), with their step.
+        self.config_changes: list[dict[str, Any]] = []
+        self._stop = StopRequest()
+        self.writer: Any = None
         self._pool: ThreadPoolExecutor | None = None
         self._future: Future[Chunks] | None = None
         self._ready: Chunks | None = None  # a prefetched batch not yet trained on
         if resume:
             self._load()
+
+    @property
+    def stop_signal(self) -> int | None:
+        """The signal (SIGINT, SIGTERM) that stopped the run, if one did."""
+        return self._stop.signum
 
     # ------------------------------------------------------------------ paths and files
     @property
@@ -188,7 +271,7 @@ class Trainer:
     def wall_time(self) -> float:
         return self.wall_offset + (time.perf_counter() - self._t_start)
 
-    def _write_status(self, state: str) -> None:
+    def _write_status(self, state: str, reason: str | None = None) -> None:
         wall = self.wall_time()
         t = self.timers
         sim = self.collector.sim_time + t.eval_sim
@@ -196,10 +279,12 @@ class Trainer:
         main_cpu = t.main_cpu + time.thread_time() - self._main_cpu_start
         status = {
             "state": state,
+            **({"reason": reason} if reason else {}),
             "algo": self.cfg.algo,
             "env": self.spec.name,
             "warehouse": self.spec.warehouse,
             "training_step": self.step,
+            "checkpoint_step": self.checkpoint_step,
             "total_steps": self.cfg.total_steps,
             "env_steps": self.collector.env_steps,
             "episodes_stored": len(self.buffer),
@@ -232,6 +317,7 @@ class Trainer:
             "replay_bytes": self.buffer.nbytes,
             "replay_bytes_per_episode": round(self.buffer.nbytes / max(len(self.buffer), 1)),
             "exact_resume": self.exact_resume,
+            **({"config_changes": self.config_changes} if self.config_changes else {}),
             "last_eval": self.last_eval,
             "software": software_versions(),  # of the process that wrote this file last
         }
@@ -245,6 +331,11 @@ class Trainer:
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self) -> None:
+        """Write ``model.pt`` and ``last.pt`` (together, atomically); TrainingFailed instead
+        if a network holds a NaN or infinity: a checkpoint is always one to go on from."""
+        bad = self._non_finite_tensor()
+        if bad is not None:
+            raise self._diverged(f"{bad} became non-finite")
         self.flush_evals()  # checkpoints never hold pending evaluations
         self._join_prefetch()  # ... but may hold the batch of the next training step
         now = time.thread_time()
@@ -252,41 +343,57 @@ class Trainer:
         self._main_cpu_start = now
         t0 = time.perf_counter()
         cfg_map = to_mapping(self.cfg)
-        ckpt.save(
-            {
-                "config": cfg_map,
-                "shapes": self.shapes,
-                "env": self.spec.name,
-                "warehouse": self.spec.warehouse,
-                "training_step": self.step,
-                "agent": self.learner.agent.state_dict(),
-                "mixer": (
-                    self.learner.mixer.state_dict() if self.learner.mixer is not None else None
-                ),
-            },
-            self.files.model,
-        )
-        ckpt.save(
-            {
-                "config": cfg_map,
-                "shapes": self.shapes,
-                "step": self.step,
-                "evals": self.evals,
-                "wall_time": self.wall_time(),
-                "cpu_time": self.cpu_offset + time.process_time() - self._cpu_start,
-                "timers": to_mapping(self.timers),
-                "learner": self.learner.state_dict(),
-                "buffer": self.buffer.state_dict(),
-                "collector": self.collector.state_dict(),
-                "sample_rng": self.sample_rng.bit_generator.state,
-                "torch_rng": torch.get_rng_state(),
-                "columns": self._columns,
-                "last_eval": self.last_eval,
-                "prefetched": dataclasses.asdict(self._ready) if self._ready else None,
-            },
-            self.files.last,
-        )
+        model = {
+            "config": cfg_map,
+            "shapes": self.shapes,
+            "env": self.spec.name,
+            "warehouse": self.spec.warehouse,
+            "training_step": self.step,
+            "agent": self.learner.agent.state_dict(),
+            "mixer": (self.learner.mixer.state_dict() if self.learner.mixer is not None else None),
+        }
+        last = {
+            "config": cfg_map,
+            "shapes": self.shapes,
+            "step": self.step,
+            "evals": self.evals,
+            "wall_time": self.wall_time(),
+            "cpu_time": self.cpu_offset + time.process_time() - self._cpu_start,
+            "timers": to_mapping(self.timers),
+            "learner": self.learner.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "collector": self.collector.state_dict(),
+            "sample_rng": self.sample_rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "columns": self._columns,
+            "last_eval": self.last_eval,
+            "prefetched": dataclasses.asdict(self._ready) if self._ready else None,
+            "config_changes": self.config_changes,
+        }
+        ckpt.save_together([(model, self.files.model), (last, self.files.last)])
+        self.checkpoint_step = self.step
         self.timers.checkpoint += time.perf_counter() - t0
+
+    def _non_finite_tensor(self) -> str | None:
+        """The name of a network parameter or optimiser state holding a NaN or infinity."""
+        learner = self.learner
+        modules = {
+            "agent": learner.agent,
+            "mixer": learner.mixer,
+            "target agent": learner.target_agent,
+            "target mixer": learner.target_mixer,
+        }
+        for what, module in modules.items():
+            if module is None:
+                continue
+            for name, tensor in module.named_parameters():
+                if not bool(torch.isfinite(tensor).all()):
+                    return f"{what} parameter {name}"
+        for state in learner.optimizer.state.values():
+            for name, tensor in state.items():
+                if torch.is_tensor(tensor) and not bool(torch.isfinite(tensor).all()):
+                    return f"optimiser state {name}"
+        return None
 
     def _load(self) -> None:
         path = self.files.last
@@ -307,9 +414,19 @@ class Trainer:
                 f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]})"
             ) from None
         self.env = self.collector.env
+        # A resume may change how the optimiser steps (agvmarl.learn.cli.RESUME_MAY_CHANGE):
+        # the config's values win over the ones saved with the optimiser's state.
+        for group in self.learner.optimizer.param_groups:
+            group["lr"], group["eps"] = self.cfg.lr, self.cfg.adam_eps
         self.sample_rng.bit_generator.state = d["sample_rng"]
         torch.set_rng_state(d["torch_rng"].cpu())  # map_location may have moved it
         self.step, self.evals = int(d["step"]), int(d["evals"])
+        self.checkpoint_step = self.step
+        self.config_changes = list(d.get("config_changes") or [])
+        saved, now = dict(d.get("config") or {}), to_mapping(self.cfg)
+        changes = {k: [saved.get(k), v] for k, v in now.items() if saved.get(k, v) != v}
+        if changes:
+            self.config_changes.append({"training_step": self.step, "changes": changes})
         self.wall_offset = float(d["wall_time"])
         self.cpu_offset = float(d.get("cpu_time", 0.0))
         self.timers = from_mapping(Timers, d["timers"])
@@ -318,7 +435,9 @@ class Trainer:
             self._ready = Chunks(**d["prefetched"])
         if d.get("columns"):
             self._columns = list(d["columns"])
-        rundir.truncate_metrics(self.out, self.step)  # rows after the checkpoint: recomputed
+        # Rows after the checkpoint are recomputed; a row half written by a killed run goes.
+        for warning in rundir.truncate_metrics(self.out, self.step):
+            _warn(warning)
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self) -> None:
@@ -397,75 +516,154 @@ class Trainer:
     # ------------------------------------------------------------------ the loop
     def run(self, stop_at: int | None = None) -> dict[str, Any]:
         """Train to ``total_steps`` (or until Ctrl-C, or ``stop_at`` training steps, which
-        behaves like Ctrl-C there: tests use it). Returns the final status."""
-        cfg = self.cfg
-        self.out.mkdir(parents=True, exist_ok=True)
-        rundir.write_config(self.out, to_mapping(cfg))
+        behaves like Ctrl-C there: tests use it). Returns the final status.
+
+        Raises TrainingFailed (after marking the run failed, keeping its last good
+        checkpoint) if it diverges or cannot write its files; KeyboardInterrupt after a
+        second Ctrl-C (the run is checkpointed and marked interrupted first).
+        """
         self._t_start = time.perf_counter()
         self._cpu_start = time.process_time()
         self._main_cpu_start = time.thread_time()
-        self.writer = _tensorboard(self.files.tensorboard, purge_step=self.step or None)
-        state = "running"
-        self._write_status(state)
-        bar = _Bar(self.progress, cfg.total_steps, self.step)
         try:
-            with StopRequest() as stop, bar:
-                # The step-0 evaluation is inside: a stop (or a crash) during it still
-                # leaves a checkpoint to resume from, like any later one.
-                if self.step == 0 and self.evals == 0:
-                    self.evaluate()
-                last_log = (time.perf_counter(), self.collector.env_steps, self.step)
-                while self.step < cfg.total_steps:
-                    if stop.requested or (stop_at is not None and self.step >= stop_at):
-                        state = "interrupted"
-                        break
-                    eps = epsilon_at(cfg, self.collector.env_steps)
-                    done = self.collector.collect(cfg.rollout_steps, eps)
-                    if done:
-                        t0 = time.perf_counter()
-                        self._join_prefetch()  # the sampler must not read while we add
-                        for episodes in done:
-                            self.buffer.add(episodes)
-                        self.timers.store += time.perf_counter() - t0
-                    if len(self.buffer) < max(cfg.learning_starts, 1):
-                        bar.update(
-                            self.step,
-                            "filling the replay buffer "
-                            f"({len(self.buffer)}/{cfg.learning_starts} episodes)",
-                        )
-                        continue
-                    t0 = time.perf_counter()
-                    batch = self._next_batch()
-                    t1, c1 = time.perf_counter(), time.thread_time()
-                    self.last_stats = self.learner.update(batch)
-                    t2 = time.perf_counter()
-                    self.timers.update_cpu += time.thread_time() - c1
-                    self.timers.sample += t1 - t0
-                    self.timers.update += t2 - t1
-                    self.step += 1
-                    if self.step % cfg.log_every == 0:
-                        last_log = self._log(eps, last_log)
-                    if self.step % cfg.eval_every == 0:
-                        self.evaluate()
-                        if not self.pending:  # a batch of evaluations was just written
-                            self._write_status("running")
-                    if self.step % cfg.checkpoint_every == 0 and self.step < cfg.total_steps:
-                        self.save_checkpoint()
-                        self._write_status("running")
-                    bar.update(self.step, self._bar_text(eps))
-                else:
-                    state = "finished"
+            rundir.write_config(self.out, to_mapping(self.cfg))
+            self.writer = _tensorboard(self.files.tensorboard, purge_step=self.step or None)
+            self._write_status("running")
+            with self._stop, _Bar(self.progress, self.cfg.total_steps, self.step) as bar:
+                state = self._train(stop_at, bar)
+            self._finish(state)
+        except KeyboardInterrupt:  # a second Ctrl-C: keep what we have
+            try:
+                self._finish("interrupted")
+            except Exception as exc:
+                raise self._failed(exc) from exc
+            raise
+        except Exception as exc:
+            error = self._failed(exc)
+            if error is exc:
+                raise
+            raise error from exc
         finally:
-            if state == "running":  # an exception (or a second Ctrl-C): keep what we have
-                state = "interrupted"
-            self.save_checkpoint()
-            self._write_status(state)
             if self.writer is not None:
                 self.writer.close()
             if self._pool is not None:
                 self._pool.shutdown()
                 self._pool = None
+            self._lock.release()
         return rundir.read_status(self.out)
+
+    def _train(self, stop_at: int | None, bar: _Bar) -> str:
+        """The loop; returns ``finished`` or ``interrupted`` (a stop request, ``stop_at``)."""
+        cfg, stop = self.cfg, self._stop
+        # The step-0 evaluation is inside: a stop during it still leaves a checkpoint to
+        # resume from, like any later one.
+        if self.step == 0 and self.evals == 0:
+            self.evaluate()
+        last_log = (time.perf_counter(), self.collector.env_steps, self.step)
+        while self.step < cfg.total_steps:
+            if stop.requested or (stop_at is not None and self.step >= stop_at):
+                return "interrupted"
+            eps = epsilon_at(cfg, self.collector.env_steps)
+            done = self.collector.collect(cfg.rollout_steps, eps)
+            if done:
+                t0 = time.perf_counter()
+                self._join_prefetch()  # the sampler must not read while we add
+                for episodes in done:
+                    self.buffer.add(episodes)
+                self.timers.store += time.perf_counter() - t0
+            if len(self.buffer) < max(cfg.learning_starts, 1):
+                bar.update(
+                    self.step,
+                    "filling the replay buffer "
+                    f"({len(self.buffer)}/{cfg.learning_starts} episodes)",
+                )
+                continue
+            t0 = time.perf_counter()
+            batch = self._next_batch()
+            t1, c1 = time.perf_counter(), time.thread_time()
+            self.last_stats = self.learner.update(batch)
+            t2 = time.perf_counter()
+            self.timers.update_cpu += time.thread_time() - c1
+            self.timers.sample += t1 - t0
+            self.timers.update += t2 - t1
+            self.step += 1
+            self._check_finite(self.last_stats)
+            if self.step % cfg.log_every == 0:
+                last_log = self._log(eps, last_log)
+            if self.step % cfg.eval_every == 0:
+                self.evaluate()
+                if not self.pending:  # a batch of evaluations was just written
+                    self._write_status("running")
+            if self.step % cfg.checkpoint_every == 0 and self.step < cfg.total_steps:
+                self.save_checkpoint()
+                self._write_status("running")
+            bar.update(self.step, self._bar_text(eps))
+        return "finished"
+
+    def _finish(self, state: str) -> None:
+        """Checkpoint and write the final ``status.json``."""
+        self.save_checkpoint()
+        signum = self.stop_signal
+        reason = f"stopped by {signal.Signals(signum).name}" if signum is not None else None
+        self._write_status(state, reason if state == "interrupted" else None)
+
+    # ------------------------------------------------------------------ failures
+    def _check_finite(self, stats: dict[str, float]) -> None:
+        """TrainingFailed if a training step's loss, Q-values or gradient norm is NaN or
+        infinite: its update has spoilt the networks, and nothing after it can be kept."""
+        bad = [key for key, value in stats.items() if not math.isfinite(value)]
+        if bad:
+            key = "loss" if "loss" in bad else bad[0]
+            value = stats[key]
+            raise self._diverged(f"{key} became {'NaN' if math.isnan(value) else value}")
+
+    def _keep_text(self, action: str, options: str = "") -> str:
+        """What is kept of the run, and ``action``, the advice, with the command to run."""
+        command = f"agvmarl train --out {self.out} --resume{options}"
+        if self.checkpoint_step is None:
+            return (
+                f"no checkpoint was written before it: {action}, e.g. {command} "
+                "(it starts the run over)"
+            )
+        return (
+            f"the last good checkpoint (training step {self.checkpoint_step}) is kept: "
+            f"{action}, e.g. {command}"
+        )
+
+    def _diverged(self, what: str) -> TrainingFailed:
+        cfg = self.cfg
+        cause = f"the learning rate may be too high (lr={cfg.lr:g})"
+        if cfg.grad_clip <= 0:
+            cause += " and gradients are not clipped (grad_clip=0)"
+        keep = self._keep_text("resume with a lower lr", f" --set lr={cfg.lr / 10:g}")
+        return TrainingFailed(f"{what} at training step {self.step}: {cause}; {keep}")
+
+    def _failed(self, exc: Exception) -> Exception:
+        """Mark the run failed in ``status.json`` because of ``exc``; returns what to raise:
+        a one-line TrainingFailed for a divergence or a file that cannot be written, ``exc``
+        itself otherwise (an AgvmarlError says enough; anything else is a bug)."""
+        error: Exception = exc
+        if isinstance(exc, TrainingFailed):
+            reason = str(exc)
+        elif isinstance(exc, ValueError) and "NaN" in str(exc):
+            # The environment refuses NaN Q-values (env.choose): networks that overflow.
+            error = self._diverged("the Q-values became NaN")
+            reason = str(error)
+        elif isinstance(exc, (OSError, ckpt.CheckpointWriteError)):
+            if isinstance(exc, OSError):
+                what = f"cannot write {exc.filename or self.out}: {exc.strerror or exc}"
+            else:
+                what = str(exc)
+            reason = f"{what}; {self._keep_text('once that is fixed, continue')}"
+            error = TrainingFailed(reason)
+        else:
+            reason = f"{type(exc).__name__}: {exc}"
+        try:
+            self._write_status("failed", reason)
+        except OSError as status_exc:
+            note = f" ({self.files.status} could not be written either: {status_exc.strerror})"
+            error = TrainingFailed(f"{reason}{note}") if error is not exc else exc
+        return error
 
     def _log(self, eps: float, last: tuple[float, int, int]) -> tuple[float, int, int]:
         now, env_steps = time.perf_counter(), self.collector.env_steps

@@ -8,7 +8,9 @@
 ``planner_options``, ``layout``, ``seed`` and the warehouse options under ``env``;
 ``metrics.csv`` with one evaluation row at training step 0; ``status.json``; and
 ``episodes.csv`` with the metrics of every episode), so sweeps, plots, heat maps and replays
-treat planners like learners.
+treat planners like learners. The directory is locked while the episodes run
+(:func:`agvmarl.rundir.lock_run`); a run already there is replaced only if it is an unfinished
+planner run of the same config (a sweep's rerun) or with ``--force``, and a learner run never.
 """
 
 from __future__ import annotations
@@ -58,6 +60,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
     p.add_argument("--out", metavar="RUN_DIR", help="write a run directory here")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the planner run already in --out (never a learner run)",
+    )
     p.set_defaults(func=run_baseline)
 
     b = sub.add_parser(
@@ -127,14 +134,18 @@ def run_baseline(args: argparse.Namespace) -> int:
     planner = make_planner(args.planner, **options)
     layout = load_layout(args.layout)
     bound = throughput_bound(layout, config)
-    if args.out:
-        _check_out(Path(args.out))
-    start = time.perf_counter()
-    results = evaluate(planner, layout, args.episodes, first, config)
-    wall = time.perf_counter() - start
-    mean = results.mean
-    if args.out:
-        _write_run_dir(Path(args.out), args, config, options, results.episodes, mean, wall)
+    out = Path(args.out) if args.out else None
+    lock = _claim_out(out, _run_config(args, config, options), args.force)
+    try:
+        start = time.perf_counter()
+        results = evaluate(planner, layout, args.episodes, first, config)
+        wall = time.perf_counter() - start
+        mean = results.mean
+        if out is not None:
+            _write_run_dir(out, args, config, options, results.episodes, mean, wall)
+    finally:
+        if lock is not None:
+            lock.release()
     if args.json:
         print(
             json.dumps(
@@ -167,19 +178,59 @@ def run_baseline(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_out(out: Path) -> None:
-    """Refuse, before any episode, an ``--out`` that is a file or holds another kind of run.
+def _run_config(
+    args: argparse.Namespace, config: WarehouseConfig, options: dict[str, Any]
+) -> dict[str, Any]:
+    """The ``config.yaml`` of the run ``args`` describe."""
+    first = rundir.first_episode_seed(args.seed, args.episodes)
+    return {
+        "planner": args.planner,
+        "planner_options": options,
+        "layout": str(args.layout),
+        "seed": int(args.seed),
+        "episodes": int(args.episodes),
+        "episode_seeds": [first, first + int(args.episodes) - 1],
+        "env": to_mapping(config),
+    }
 
-    A planner run there is replaced (planner runs are cheap and deterministic, and sweeps
-    rerun unfinished ones); a learner run is never overwritten.
+
+def _claim_out(out: Path | None, config: dict[str, Any], force: bool) -> rundir.RunLock | None:
+    """Lock ``--out`` (None: no run directory) and check, before any episode, what it holds.
+
+    Refused: a file; a learner run (never overwritten); a finished planner run or one of
+    another config, unless ``force``. An unfinished planner run of this config is run again
+    (what a sweep does after a stop); so is one that ``force`` replaces, whose old
+    ``status.json`` goes at once, so that it never passes for the new run's.
     """
+    if out is None:
+        return None
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: a file is there, not a run directory")
-    paths = rundir.files(out)
-    if paths.checkpoints.exists() or (paths.config.is_file() and "algo" in rundir.read_config(out)):
-        raise ConfigError(
-            f"--out {out} holds a learner run; a planner run would overwrite it (use another --out)"
-        )
+    lock = rundir.lock_run(out, "agvmarl baseline")
+    try:
+        paths = rundir.files(out)
+        if paths.checkpoints.exists() or (
+            paths.config.is_file() and "algo" in rundir.read_config(out)
+        ):
+            raise ConfigError(
+                f"--out {out} holds a learner run; a planner run would overwrite it "
+                "(use another --out)"
+            )
+        if any(p.exists() for p in (paths.config, paths.metrics, paths.status, paths.episodes)):
+            old = rundir.read_config(out) if paths.config.is_file() else {}
+            finished = rundir.read_status(out).get("state") == "finished"
+            if not force and (finished or old != config):
+                what = "a finished planner run" if finished else "a planner run of another config"
+                if "planner" not in old:
+                    what = "files of a run"
+                raise ConfigError(
+                    f"--out {out} already holds {what}; use another --out, or --force to replace it"
+                )
+            paths.status.unlink(missing_ok=True)
+    except BaseException:
+        lock.release()
+        raise
+    return lock
 
 
 def _write_run_dir(
@@ -193,16 +244,7 @@ def _write_run_dir(
 ) -> None:
     first = rundir.first_episode_seed(args.seed, args.episodes)
     try:
-        cfg = {
-            "planner": args.planner,
-            "planner_options": options,
-            "layout": str(args.layout),
-            "seed": int(args.seed),
-            "episodes": int(args.episodes),
-            "episode_seeds": [first, first + int(args.episodes) - 1],
-            "env": to_mapping(config),
-        }
-        rundir.write_config(out, cfg)
+        rundir.write_config(out, _run_config(args, config, options))
         row = {"training_step": 0, "env_steps": 0, "wall_time_s": round(wall, 3), **mean}
         rundir.write_metrics(out, rundir.METRIC_COLUMNS, [row])  # one evaluation, at step 0
         rundir.write_episodes(out, first, episodes)

@@ -207,7 +207,7 @@ def test_a_learner_run_without_a_checkpoint_is_moved_aside(tmp_path, monkeypatch
         aside = run.parent / f".seed0.incomplete-{attempt}"
         assert (aside / "config.yaml").read_text() == f"attempt: {attempt}\n"
         assert (aside / "status.json").is_file() and not (run / "config.yaml").exists()
-        assert sorted(p.name for p in run.iterdir()) == [".sweep.lock", "sweep.log"]
+        assert sorted(p.name for p in run.iterdir()) == [sweep.LOCK_NAME, "sweep.log"]
         assert f"moved to {aside}" in capsys.readouterr().err
     # A planner has no checkpoints: `baseline` runs again over what it left.
     Path(planner.run_dir).mkdir(parents=True)

@@ -95,6 +95,7 @@ def test_missing_and_corrupted_checkpoints(tmp_path: Path) -> None:
         d = torch.load(model, weights_only=False)
         d["config"]["rnn_hidden"] = 32
         torch.save(d, model)
+        (model.parent / "model.pt.sha256").unlink()  # else its digest refuses the edit first
         TrainedRun(tmp_path / "r")
 
 
@@ -176,9 +177,11 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tmp_path: Path, signame: 
         stdout, _ = proc.communicate(timeout=120)
     finally:
         proc.kill()
-    assert proc.returncode == 0, stdout
+    # 128 + the signal, as shells report it: a script sees the run did not finish.
+    assert proc.returncode == 128 + getattr(signal, signame), stdout
     status = json.loads((out / "status.json").read_text())
     assert status["state"] == "interrupted" and status["training_step"] > 0
+    assert status["reason"] == f"stopped by {signame}"
     assert "--resume" in stdout
     stopped = status["training_step"]
     done = subprocess.run(

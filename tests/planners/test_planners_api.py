@@ -175,8 +175,20 @@ def test_baseline_never_overwrites_a_learner_run(tmp_path, capsys) -> None:
     assert "a file is there" in capsys.readouterr().err
     planner_run = tmp_path / "planner"
     assert main([*args, "--out", str(planner_run)]) == 0
-    assert main([*args, "--out", str(planner_run), "--seed", "1"]) == 0  # a planner run is redone
+    capsys.readouterr()
+    # A finished planner run is replaced only when asked to (--force).
+    assert main([*args, "--out", str(planner_run), "--seed", "1"]) == 2
+    assert "already holds a finished planner run" in capsys.readouterr().err
+    assert yaml.safe_load((planner_run / "config.yaml").read_text())["seed"] == 0
+    assert main([*args, "--out", str(planner_run), "--seed", "1", "--force"]) == 0
     assert yaml.safe_load((planner_run / "config.yaml").read_text())["seed"] == 1
+    # An unfinished one of the same config (a sweep stopped it) is simply run again.
+    (planner_run / "status.json").unlink()
+    assert main([*args, "--out", str(planner_run), "--seed", "1"]) == 0
+    assert json.loads((planner_run / "status.json").read_text())["state"] == "finished"
+    (planner_run / "status.json").unlink()
+    assert main([*args, "--out", str(planner_run), "--seed", "2"]) == 2
+    assert "a planner run of another config" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
