@@ -35,7 +35,7 @@ def _error(args: list[str], capsys: pytest.CaptureFixture[str]) -> str:
     ("args", "message"),
     [
         (["--seed", "3"], "seed 0 -> 3"),
-        (["--set", "lr=0.1"], "lr 0.0005 -> 0.1"),
+        (["--set", "gamma=0.5"], "gamma 0.99 -> 0.5"),  # lr may change (RESUME_MAY_CHANGE)
         (["--set", "env.pick_steps=5"], "env.pick_steps"),
     ],
 )

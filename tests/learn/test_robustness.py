@@ -155,6 +155,11 @@ def test_resume_may_lower_the_learning_rate_but_not_change_what_is_learnt(
     base = ["train", "--out", str(run), "--resume", "--no-progress"]
     assert main([*base, "--set", "gamma=0.5"]) == 2
     assert "these would change: gamma" in capsys.readouterr().err
+    assert main([*base, "--set", "lr=1e-4", "--set", "grad_clip=1"]) == 0
+    assert status(run)["config_changes"] == [
+        {"training_step": 4, "changes": {"lr": [5e-4, 1e-4], "grad_clip": [10.0, 1.0]}}
+    ]
+    assert "lr: 0.0001" in (run / "config.yaml").read_text()
 
 
 # ------------------------------------------------------------------- 2. one writer only
