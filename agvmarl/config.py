@@ -139,6 +139,10 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], prefix: str = "") -> T:
     """Build dataclass ``cls`` from ``data``; unknown keys and wrong types raise ConfigError."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
+    replaced = getattr(cls, "REPLACED_KEYS", {})  # old key -> what replaced it
+    for key in data:
+        if key in replaced:
+            raise ConfigError(f"config key {prefix}{key} was replaced: {replaced[key]}")
     unknown = sorted(set(data) - names)
     if unknown:
         raise ConfigError(

@@ -74,7 +74,8 @@ class _WarehouseMixin:
         render_mode: str | None,
         options: dict[str, Any],
     ) -> None:
-        unknown = sorted(set(options) - set(_OPTION_NAMES))
+        # Replaced options are left to the core, whose error says what replaced them.
+        unknown = sorted(set(options) - set(_OPTION_NAMES) - set(WarehouseConfig.REPLACED_KEYS))
         if unknown:
             raise ConfigError(
                 f"unknown warehouse option(s) {', '.join(unknown)}; known options: "
@@ -93,11 +94,7 @@ class _WarehouseMixin:
         core = self.core
         self.possible_agents = [f"agv_{i}" for i in range(core.n_agents)]
         self.agent_name_mapping = {a: i for i, a in enumerate(self.possible_agents)}
-        # Channel 0 is 0/1; channel 1 is a distance / (rows + cols - 2), at most 1 for the
-        # Manhattan metric but longer for breadth-first paths around obstacles.
-        high = np.ones(core.obs_shape, dtype=np.float32)
-        if core.config.distance == "shortest":
-            high[1] = max(1.0, (core.n_cells + 1) / core.norm)
+        high = core.observer.high()
         # One space object per agent so that seeding one does not seed the others.
         self.observation_spaces = {
             a: spaces.Dict(

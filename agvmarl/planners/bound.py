@@ -23,7 +23,8 @@ import numpy as np
 
 from agvmarl.errors import ConfigError, LayoutError
 from agvmarl.sim.config import WarehouseConfig, as_warehouse_config
-from agvmarl.sim.layout import DIRECTIONS, Layout, load_layout
+from agvmarl.sim.grid import breadth_first, neighbour_table
+from agvmarl.sim.layout import Layout, load_layout
 
 # Above this many (storage cell, grid cell) pairs, pair distances fall back to the Manhattan
 # distance (a lower bound of the grid distance) and the TO_SHELF leg to its minimum of 1.
@@ -76,42 +77,13 @@ class BoundResult:
 
 
 # ---------------------------------------------------------------------- distances
-def _neighbour_table(layout: Layout) -> np.ndarray:
-    """``(cells+1, 4)`` neighbours N, E, S, W; off-grid and the sentinel map to ``cells``."""
-    H, W = layout.rows, layout.cols
-    HW = H * W
-    nbr = np.full((HW + 1, 4), HW, dtype=np.int64)
-    r, c = np.divmod(np.arange(HW), W)
-    for d, (dr, dc) in enumerate(DIRECTIONS):
-        rr, cc = r + dr, c + dc
-        ok = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
-        nbr[:HW, d] = np.where(ok, rr * W + cc, HW)
-    return nbr
-
-
-def _bfs(nbr: np.ndarray, through: np.ndarray, source: int, inf: int) -> np.ndarray:
-    """``(cells,)`` breadth-first distances from ``source`` over cells with ``through``."""
-    HW = through.size - 1
-    dist = np.full(HW + 1, inf, dtype=np.int64)
-    dist[source] = 0
-    frontier = np.array([source])
-    d = 0
-    while frontier.size:
-        d += 1
-        nb = np.unique(nbr[frontier].ravel())
-        nb = nb[through[nb] & (dist[nb] == inf)]
-        dist[nb] = d
-        frontier = nb
-    return dist[:HW]
-
-
 class _Grid:
     """Grid distances over every cell an unloaded AGV may use (a loaded AGV's cells are a
     subset, so these are lower bounds on any AGV's travel time)."""
 
     def __init__(self, layout: Layout) -> None:
         self.layout = layout
-        self.nbr = _neighbour_table(layout)
+        self.nbr = neighbour_table(layout.rows, layout.cols)
         self.through = np.append(layout.passable_unloaded, False)
         self.inf = 4 * layout.n_cells + 4
         self.row, self.col = np.divmod(np.arange(layout.n_cells), layout.cols)
@@ -121,7 +93,10 @@ class _Grid:
         if not exact:
             sr, sc = self.row[sources], self.col[sources]
             return np.abs(sr[:, None] - self.row) + np.abs(sc[:, None] - self.col)
-        return np.stack([_bfs(self.nbr, self.through, int(s), self.inf) for s in sources])
+        HW = self.layout.n_cells
+        return np.stack(
+            [breadth_first(self.nbr, self.through, [int(s)], self.inf)[:HW] for s in sources]
+        )
 
 
 # ---------------------------------------------------------------------- truncated means

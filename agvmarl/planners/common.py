@@ -12,6 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from agvmarl.sim.core import MOVE_DIR, N_ACTIONS, PICKING, STOP, WarehouseBatch
+from agvmarl.sim.grid import breadth_first
 
 # ACTION_FOR[h, d]: the action that moves an AGV with heading h in direction d (0..3 = N, E,
 # S, W); d = 4 ("stay") is STOP. It inverts MOVE_DIR, whatever the action numbering is.
@@ -182,21 +183,8 @@ class Distances:
         """``(n_cells,)`` distances to ``target`` for a loaded AGV over the cells of env
         ``b`` without a resting shelf now (the target itself counts as free)."""
         env = self.env
-        HW = env.n_cells
-        through = env.passable[:HW] & ~env.shelf[b, :HW]
-        through[target] = True
-        dist = np.full(HW + 1, self.big + 1, dtype=np.int64)
-        dist[target] = 0
-        frontier = np.array([target])
-        d = 0
-        while frontier.size:
-            d += 1
-            nb = np.unique(env.neighbours[frontier, :4].ravel())
-            nb = nb[nb < HW]
-            nb = nb[through[nb] & (dist[nb] > self.big)]
-            dist[nb] = d
-            frontier = nb
-        return dist[:HW]
+        through = env.passable & ~env.shelf[b]  # (cells+1,), False at the sentinel
+        return breadth_first(env.neighbours, through, [target], self.big + 1)[: env.n_cells]
 
 
 def episode_seed(env: WarehouseBatch, salt: int) -> np.random.Generator:

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from agvmarl.config import from_mapping, nest, parse_override
 from agvmarl.errors import ConfigError
+from agvmarl.sim.observe import OBSERVATIONS, STATES
+from agvmarl.sim.rewards import REWARDS
 
 
 @dataclass(frozen=True)
@@ -18,7 +20,17 @@ class WarehouseConfig:
     ⌈AGVs / stations⌉ of the layout. With that capacity every AGV that lays a shelf down gets
     a new task at once (slots ≥ AGVs), so nobody waits and ``idle`` only matters with a smaller
     ``station_capacity`` (docs/simulator.md, "When AGVs wait at all").
+
+    ``observation``, ``reward`` and ``state`` name entries of the registries
+    :data:`~agvmarl.sim.observe.OBSERVATIONS`, :data:`~agvmarl.sim.rewards.REWARDS` and
+    :data:`~agvmarl.sim.observe.STATES`; the defaults are the paper's (SPEC §5, §6).
     """
+
+    # Options that no longer exist, with what replaced them (from_mapping names them).
+    REPLACED_KEYS: ClassVar[dict[str, str]] = {
+        "distance": "distance=shortest is now observation=shortest + reward=shortest "
+        "(distance=manhattan: the defaults, observation=paper + reward=paper)",
+    }
 
     n_agents: int | None = None
     station_capacity: int | None = None
@@ -26,8 +38,9 @@ class WarehouseConfig:
     max_steps: int = 500
     agent_order: Literal["random", "fixed"] = "random"
     idle: Literal["stay", "return"] = "stay"
-    distance: Literal["manhattan", "shortest"] = "manhattan"
-    state: Literal["visits", "rich"] = "visits"
+    observation: str = "paper"
+    reward: str = "paper"
+    state: str = "visits"
     state_size: int = 20
     view_size: int = 9
 
@@ -60,10 +73,11 @@ class WarehouseConfig:
         for key, value, allowed in (
             ("agent_order", self.agent_order, ("random", "fixed")),
             ("idle", self.idle, ("stay", "return")),
-            ("distance", self.distance, ("manhattan", "shortest")),
-            ("state", self.state, ("visits", "rich")),
+            ("observation", self.observation, tuple(OBSERVATIONS)),
+            ("reward", self.reward, tuple(REWARDS)),
+            ("state", self.state, tuple(STATES)),
         ):
-            if value not in allowed:
+            if not isinstance(value, str) or value not in allowed:
                 raise ConfigError(f"{key} must be one of {', '.join(allowed)}; got {value!r}")
 
     def __post_init__(self) -> None:

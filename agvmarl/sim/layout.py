@@ -12,7 +12,6 @@ Cells are addressed by flat index ``row * cols + col`` everywhere in the simulat
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -21,6 +20,8 @@ import numpy as np
 
 from agvmarl.config import check_seed, is_integer
 from agvmarl.errors import ConfigError, LayoutError
+from agvmarl.sim.grid import DIRECTIONS as DIRECTIONS  # re-exported: its old home
+from agvmarl.sim.grid import breadth_first, neighbour_table
 
 AISLE, WALL, SHELF, EMPTY_STORAGE, CHARGER, PSE, PICKER = range(7)
 CHAR_TO_CODE = {
@@ -34,9 +35,6 @@ CHAR_TO_CODE = {
 }
 CODE_TO_CHAR = {v: k for k, v in CHAR_TO_CODE.items()}
 BUILTIN_LAYOUTS = ("small", "large")
-
-# Heading/direction codes and their (d_row, d_col): N, E, S, W.
-DIRECTIONS = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,45 +130,40 @@ def parse_layout(text: str, name: str = "<string>") -> Layout:
     return _validate(codes, name)
 
 
-def _neighbours(r: int, c: int, rows: int, cols: int):
-    for dr, dc in DIRECTIONS:
-        rr, cc = r + int(dr), c + int(dc)
-        if 0 <= rr < rows and 0 <= cc < cols:
-            yield rr, cc
-
-
 def _validate(codes: np.ndarray, name: str) -> Layout:
     rows, cols = codes.shape
+    HW = rows * cols
+    flat = codes.ravel()
+    nbr = neighbour_table(rows, cols)
     # Stations: every E touches exactly one P, every P at least one E.
-    pickers = [tuple(p) for p in np.argwhere(codes == PICKER)]
-    station_of = {p: i for i, p in enumerate(pickers)}
+    pickers = np.flatnonzero(flat == PICKER)
+    station_of = {int(p): i for i, p in enumerate(pickers)}
     pse_cells, pse_station = [], []
-    for r, c in np.argwhere(codes == PSE):
-        touching = [(rr, cc) for rr, cc in _neighbours(r, c, rows, cols) if codes[rr, cc] == PICKER]
+    for e in np.flatnonzero(flat == PSE).tolist():
+        touching = [c for c in nbr[e, :4].tolist() if c < HW and flat[c] == PICKER]
         if len(touching) != 1:
             raise LayoutError(
                 name,
                 f"picking-station entrance 'E' touches {len(touching)} 'P' cells, "
                 "expected exactly 1",
-                row=int(r) + 1,
-                col=int(c) + 1,
+                row=e // cols + 1,
+                col=e % cols + 1,
             )
-        pse_cells.append(r * cols + c)
+        pse_cells.append(e)
         pse_station.append(station_of[touching[0]])
-    for i, (r, c) in enumerate(pickers):
+    for i, p in enumerate(pickers.tolist()):
         if i not in pse_station:
             raise LayoutError(
                 name,
                 "picking station 'P' has no entrance 'E' next to it",
-                row=int(r) + 1,
-                col=int(c) + 1,
+                row=p // cols + 1,
+                col=p % cols + 1,
             )
-    if not pickers:
+    if not pickers.size:
         raise LayoutError(name, "layout has no picking station ('P' with an 'E')")
-    chargers = np.flatnonzero(codes.ravel() == CHARGER)
+    chargers = np.flatnonzero(flat == CHARGER)
     if chargers.size == 0:
         raise LayoutError(name, "layout has no charging cell 'C' (AGVs start there)")
-    flat = codes.ravel()
     shelves = np.flatnonzero(flat == SHELF)
     storage = np.flatnonzero((flat == SHELF) | (flat == EMPTY_STORAGE))
     if shelves.size == 0:
@@ -178,29 +171,18 @@ def _validate(codes: np.ndarray, name: str) -> Layout:
     if storage.size == shelves.size:
         raise LayoutError(name, "layout has no empty storage cell 'o' to return shelves to")
     # Reachability of every passable cell from the charging cells (unloaded AGV).
-    passable = (codes != WALL) & (codes != PICKER)
-    seen = np.zeros_like(passable)
-    queue: deque[tuple[int, int]] = deque()
-    for cell in chargers:
-        r, c = divmod(int(cell), cols)
-        seen[r, c] = True
-        queue.append((r, c))
-    while queue:
-        r, c = queue.popleft()
-        for rr, cc in _neighbours(r, c, rows, cols):
-            if passable[rr, cc] and not seen[rr, cc]:
-                seen[rr, cc] = True
-                queue.append((rr, cc))
-    unreachable = np.argwhere(passable & ~seen)
+    passable = (flat != WALL) & (flat != PICKER)
+    seen = breadth_first(nbr, np.append(passable, False), chargers, HW)[:HW] < HW
+    unreachable = np.flatnonzero(passable & ~seen)
     if unreachable.size:
-        r, c = unreachable[0]
+        r, c = divmod(int(unreachable[0]), cols)
         raise LayoutError(
             name,
             f"cell {CODE_TO_CHAR[int(codes[r, c])]!r} cannot be reached from the charging cells",
-            row=int(r) + 1,
-            col=int(c) + 1,
+            row=r + 1,
+            col=c + 1,
         )
-    _check_loaded_routes(codes, name)
+    _check_loaded_routes(codes, nbr, name)
     return Layout(
         name=name,
         codes=codes,
@@ -209,50 +191,47 @@ def _validate(codes: np.ndarray, name: str) -> Layout:
         charger_cells=chargers.astype(np.int64),
         pse_cells=np.asarray(pse_cells, dtype=np.int64),
         pse_station=np.asarray(pse_station, dtype=np.int64),
-        n_stations=len(pickers),
+        n_stations=int(pickers.size),
     )
 
 
-def _check_loaded_routes(codes: np.ndarray, name: str) -> None:
+def _check_loaded_routes(codes: np.ndarray, nbr: np.ndarray, name: str) -> None:
     """A loaded AGV must get between every storage cell and every entrance without crossing
     storage (any storage cell may hold a shelf, and a loaded AGV cannot pass a shelf).
 
     Checked on the static graph of non-storage passable cells (aisles, chargers, entrances):
     all entrances lie in one component of it, and every storage cell touches that component.
+    ``nbr`` is the layout's :func:`~agvmarl.sim.grid.neighbour_table`.
     """
     rows, cols = codes.shape
-    storage = (codes == SHELF) | (codes == EMPTY_STORAGE)
-    free = (codes != WALL) & (codes != PICKER) & ~storage
-    pses = [tuple(int(v) for v in p) for p in np.argwhere(codes == PSE)]
-    seen = np.zeros_like(free)
-    start = pses[0]
-    seen[start] = True
-    queue = deque([start])
-    while queue:
-        r, c = queue.popleft()
-        for rr, cc in _neighbours(r, c, rows, cols):
-            if free[rr, cc] and not seen[rr, cc]:
-                seen[rr, cc] = True
-                queue.append((rr, cc))
-    for r, c in pses[1:]:
-        if not seen[r, c]:
+    HW = rows * cols
+    flat = codes.ravel()
+    storage = (flat == SHELF) | (flat == EMPTY_STORAGE)
+    free = (flat != WALL) & (flat != PICKER) & ~storage
+    pses = np.flatnonzero(flat == PSE)
+    start = int(pses[0])
+    # seen: (cells+1,) in start's component; the sentinel (off the grid) is not.
+    seen = breadth_first(nbr, np.append(free, False), [start], HW) < HW
+    for e in pses[1:].tolist():
+        if not seen[e]:
             raise LayoutError(
                 name,
                 f"entrance 'E' cannot be reached by a loaded AGV from the entrance at row "
-                f"{start[0] + 1}, column {start[1] + 1} without crossing storage cells",
-                row=r + 1,
-                col=c + 1,
+                f"{start // cols + 1}, column {start % cols + 1} without crossing storage cells",
+                row=e // cols + 1,
+                col=e % cols + 1,
             )
-    for r, c in np.argwhere(storage):
-        if not any(seen[rr, cc] for rr, cc in _neighbours(int(r), int(c), rows, cols)):
-            raise LayoutError(
-                name,
-                f"storage cell {CODE_TO_CHAR[int(codes[r, c])]!r} has no neighbouring aisle that "
-                "leads to the picking stations: a loaded AGV could never bring its shelf there "
-                "or take it away",
-                row=int(r) + 1,
-                col=int(c) + 1,
-            )
+    cut_off = np.flatnonzero(storage & ~seen[nbr[:HW, :4]].any(axis=1))
+    if cut_off.size:
+        r, c = divmod(int(cut_off[0]), cols)
+        raise LayoutError(
+            name,
+            f"storage cell {CODE_TO_CHAR[int(codes[r, c])]!r} has no neighbouring aisle that "
+            "leads to the picking stations: a loaded AGV could never bring its shelf there "
+            "or take it away",
+            row=r + 1,
+            col=c + 1,
+        )
 
 
 def load_layout(spec: str | Path | Layout) -> Layout:

@@ -174,7 +174,14 @@ def test_factories_reject_bad_options() -> None:
 
 
 def test_options_reach_the_core() -> None:
-    e = parallel_env("small", n_agents=3, agent_order="fixed", view_size=5, distance="shortest")
+    e = parallel_env(
+        "small",
+        n_agents=3,
+        agent_order="fixed",
+        view_size=5,
+        observation="shortest",
+        reward="shortest",
+    )
     core = e.unwrapped.core
     assert core.n_agents == 3 and core.config.agent_order == "fixed"
     assert e.observation_space("agv_0")["observation"].shape == (2, 5, 5)

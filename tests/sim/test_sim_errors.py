@@ -137,7 +137,8 @@ BAD_OPTIONS = [
     ("state_size", 0),
     ("agent_order", "sideways"),
     ("idle", "nap"),
-    ("distance", "euclid"),
+    ("observation", "euclid"),
+    ("reward", "euclid"),
     ("state", "pixels"),
 ]
 

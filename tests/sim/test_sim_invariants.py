@@ -105,7 +105,7 @@ def run_checked(core: WarehouseBatch, policy: str, steps: int, seed: int) -> dic
         new = [snap(core, b) for b in range(B)]
         if chosen:
             assert not result.overridden.any(), "an action chosen by choose() was overridden"
-        manhattan_rewards = core.config.distance == "manhattan"
+        manhattan_rewards = core.config.reward == "paper"
         for b in range(B):
             check_state(grid, new[b], n_shelves)
             deliveries[b] += check_transition(
@@ -180,7 +180,9 @@ def test_invariants_builtin_layouts(layout: str, policy: str) -> None:
 
 
 def test_invariants_shortest_distance_and_rich_state() -> None:
-    core = WarehouseBatch("small", num_envs=2, distance="shortest", state="rich", max_steps=50)
+    core = WarehouseBatch(
+        "small", num_envs=2, observation="shortest", reward="shortest", state="rich", max_steps=50
+    )
     run_checked(core, "greedy", 50, seed=5)
     state = core.state()
     assert state.shape == (2, 5, 20, 20)

@@ -39,4 +39,4 @@ def test_unpickled_env_continues_identically_through_resets() -> None:
 def test_pickle_does_not_store_the_overlapping_row_view() -> None:
     env = WarehouseBatch("large", num_envs=16)
     size = len(pickle.dumps(env))
-    assert size < 3 * env._obs_src.nbytes + 2_000_000
+    assert size < 3 * env.observer._src.nbytes + 2_000_000

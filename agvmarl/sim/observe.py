@@ -1,0 +1,269 @@
+"""What agents and the mixer see: local observations and global states (SPEC §5).
+
+Two registries, chosen by the warehouse options of the same names:
+
+* :data:`OBSERVATIONS` (``observation``): classes built once per batch, since a local view
+  keeps planes current as AGVs move. ``"paper"`` is SPEC §5's default; ``"shortest"``
+  measures the distance channel along shortest paths.
+* :data:`STATES` (``state``): global-state builders. ``"visits"`` (the paper's) is the
+  normalised visit count; ``"rich"`` adds AGV positions, loads, targets and shelves.
+
+To add an observation: subclass :class:`Observation` (or :class:`LocalView`, e.g. with
+another ``distance``) and add a line to :data:`OBSERVATIONS`; to add a global state, a
+function ``fill(env, out)`` and a line to :data:`STATES`. ``--set env.observation=NAME``
+then selects it and tests/sim/test_registries.py runs it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+
+from agvmarl.sim.grid import Grid, TargetDistances
+
+if TYPE_CHECKING:
+    from agvmarl.sim.core import WarehouseBatch
+
+
+class Observation:
+    """An observation builder for one batch of B warehouses with N AGVs each.
+
+    ``distance`` names the measure (:data:`agvmarl.sim.grid.DISTANCES`) of the
+    :class:`~agvmarl.sim.grid.TargetDistances` it is given; the warehouse keeps that
+    table's rows current for the AGVs' targets. The hooks :meth:`reset` and :meth:`moved`
+    let a builder keep incremental state; :meth:`__call__` returns the views.
+    """
+
+    distance: ClassVar[str] = "manhattan"
+
+    def __init__(
+        self, grid: Grid, distances: TargetDistances, num_envs: int, n_agents: int, view_size: int
+    ) -> None:
+        self.grid, self.distances = grid, distances
+        self.num_envs, self.n_agents, self.view_size = num_envs, n_agents, view_size
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Shape of one agent's observation."""
+        raise NotImplementedError
+
+    def high(self) -> np.ndarray:
+        """Upper bound of every observation value, shaped like one observation (the lower
+        bound is 0)."""
+        raise NotImplementedError
+
+    def reset(self, env: WarehouseBatch) -> None:
+        """The episodes of ``env`` start (AGVs placed, shelves on their cells)."""
+
+    def moved(
+        self, env: WarehouseBatch, envs: np.ndarray, old: np.ndarray, new: np.ndarray
+    ) -> None:
+        """AGVs of environments ``envs`` moved from cells ``old`` to ``new`` (``(M,)`` each)."""
+
+    def __call__(self, env: WarehouseBatch, out: np.ndarray | None = None) -> np.ndarray:
+        """``(B, N, *shape)`` float32 observations of every AGV (into ``out`` if given)."""
+        raise NotImplementedError
+
+
+class LocalView(Observation):
+    """SPEC §5: a ``(2, v, v)`` view centred on the AGV and rotated so its heading is row 0.
+
+    Channel 0 is 1 where the AGV could stand (passable; for a loaded AGV also no resting
+    shelf; no other AGV; its own cell 1). Channel 1 is the normalised distance of each cell
+    to the AGV's target (:attr:`distance`; 0 everywhere without a target, 1.0 off the grid).
+
+    Every view is an axis-aligned block of a plane pre-rotated for the AGV's heading, so
+    both channels come from one gather of window rows (v contiguous floats each): channel
+    0 from the env's "could stand here" plane (unloaded / loaded variant, kept current as
+    AGVs move), channel 1 from the target's plane of the distance table, rotated on first
+    use. These planes are views of one buffer, ``_src``.
+    """
+
+    channels = 2
+
+    def __init__(
+        self, grid: Grid, distances: TargetDistances, num_envs: int, n_agents: int, view_size: int
+    ) -> None:
+        super().__init__(grid, distances, num_envs, n_agents, view_size)
+        B, HW = num_envs, grid.n_cells
+        p, S = grid.pad, grid.padded_side
+        if view_size // 2 != p:
+            raise ValueError(f"view_size {view_size} does not match the grid's padding {p}")
+        # Top-left corner (row, col) of each cell's window in the grid rotated for heading h.
+        r, c = np.divmod(np.arange(HW), grid.cols)
+        R, Cc = np.append(r + p, p), np.append(c + p, p)
+        rotated = [(R, Cc), (S - 1 - Cc, R), (S - 1 - R, S - 1 - Cc), (Cc, S - 1 - R)]
+        self._window_row = np.stack([rr - p for rr, _ in rotated])  # (4, cells+1)
+        self._window_col = np.stack([cc - p for _, cc in rotated])
+        rot_index = np.stack([rr * S + cc for rr, cc in rotated])  # (4, cells+1)
+        # (cells+1, 8): offset of each cell within an env's 8 "could stand here" planes
+        # (unloaded N E S W, loaded N E S W).
+        plane_ids = np.array([lv * 4 + h for lv in range(2) for h in range(4)])
+        self._plane_offsets = plane_ids * grid.padded_cells + np.concatenate(
+            [rot_index.T, rot_index.T], axis=1
+        )
+        # One source array for the gathers, (B*8 + rows*4, S, S) planes: first each env's 8
+        # planes, then the distance table's rows, each rotated for the 4 headings.
+        self._src = np.zeros((B * 8 + distances.n_rows * 4, S, S), dtype=np.float32)
+        self._rot_ready = np.zeros(distances.n_rows, dtype=bool)
+        self._rot_ready[0] = True  # the "no target" row stays zeros
+        self._env_index = np.arange(B)[:, None]
+        self._row_steps = np.arange(view_size) * S
+        self._bind_views()
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return (self.channels, self.view_size, self.view_size)
+
+    def high(self) -> np.ndarray:
+        # Channel 0 is 0/1; channel 1 is a distance / (rows + cols - 2): at most 1 for the
+        # Manhattan distance, longer for shortest paths around obstacles.
+        high = np.ones(self.shape, dtype=np.float32)
+        high[1] = self.distances.max_value
+        return high
+
+    _VIEWS = ("_stand", "_dist_rot", "_rows")
+
+    def _bind_views(self) -> None:
+        """Views that share ``_src``'s memory (rebuilt after unpickling, see below)."""
+        B, S, rows = self.num_envs, self.grid.padded_side, self.distances.n_rows
+        self._stand = self._src[: B * 8].reshape(B, 2, 4, S, S)
+        self._dist_rot = self._src[B * 8 :].reshape(rows, 4, S, S)
+        # The same memory seen as overlapping rows of v floats (one "item" per start cell),
+        # so that a window is v row gathers instead of v*v element gathers.
+        v = self.view_size
+        flat = self._src.reshape(-1)
+        self._rows = np.ndarray(
+            shape=(flat.size - v + 1,), dtype=np.dtype((np.void, 4 * v)), buffer=flat, strides=(4,)
+        )
+
+    def __getstate__(self) -> dict[str, object]:
+        # Pickle copies every array on its own, which would cut the views off _src (and
+        # blow the overlapping row view up v times): leave them out, rebind on load.
+        state = self.__dict__.copy()
+        for name in self._VIEWS:
+            state.pop(name, None)
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._bind_views()
+
+    def _plane_index(self, envs: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """``(M, 8)`` indices into ``_src`` of ``cells`` in the 8 planes of ``envs``."""
+        return (envs * (8 * self.grid.padded_cells))[:, None] + self._plane_offsets[cells]
+
+    def _paint(
+        self, shelf: np.ndarray, envs: np.ndarray, cells: np.ndarray, occupied: bool
+    ) -> None:
+        """Mark ``cells`` as holding an AGV (0 in all planes), or restore what they are now
+        (passable; for loaded AGVs also no resting shelf) when the AGV has left."""
+        index = self._plane_index(envs, cells)
+        flat = self._src.reshape(-1)
+        if occupied:
+            flat[index] = 0.0
+            return
+        free = self.grid.passable[cells]
+        values = np.empty(index.shape, dtype=np.float32)
+        values[:, :4] = free[:, None]
+        resting = shelf.reshape(-1)[cells + envs * (self.grid.n_cells + 1)]
+        values[:, 4:] = (free & ~resting)[:, None]
+        flat[index] = values
+
+    def reset(self, env: WarehouseBatch) -> None:
+        S = self.grid.padded_side
+        for h in range(4):
+            self._stand[:, :, h] = np.rot90(self.grid.padded_passable.reshape(S, S), k=h)
+        shelf_envs, shelf_cells = np.nonzero(env.shelf[:, :-1])
+        self._src.reshape(-1)[self._plane_index(shelf_envs, shelf_cells)[:, 4:]] = 0.0
+        B, N = env.pos.shape
+        self._paint(env.shelf, np.repeat(np.arange(B), N), env.pos.ravel(), occupied=True)
+
+    def moved(
+        self, env: WarehouseBatch, envs: np.ndarray, old: np.ndarray, new: np.ndarray
+    ) -> None:
+        self._paint(env.shelf, envs, old, occupied=False)
+        self._paint(env.shelf, envs, new, occupied=True)
+
+    def __call__(self, env: WarehouseBatch, out: np.ndarray | None = None) -> np.ndarray:
+        B, N = env.pos.shape
+        v, p, S = self.view_size, self.grid.pad, self.grid.padded_side
+        heading, pos, rows = env.heading, env.pos, self.distances.rows
+        missing = ~self._rot_ready[rows]
+        if missing.any():
+            for row in np.unique(rows[missing]):
+                plane = self.distances.values[row].reshape(S, S)
+                for h in range(4):
+                    self._dist_rot[row, h] = np.rot90(plane, k=h)
+                self._rot_ready[row] = True
+        planes = np.empty((B, N, 2), dtype=np.int64)
+        planes[..., 0] = self._env_index * 8 + env.loaded * 4 + heading
+        planes[..., 1] = (B * 8) + rows * 4 + heading
+        corner = self._window_row[heading, pos] * S + self._window_col[heading, pos]
+        index = (planes * (S * S) + corner[..., None])[..., None] + self._row_steps  # (B,N,2,v)
+        gathered = self._rows[index].view(np.float32).reshape(B, N, 2, v, v)
+        if out is None:
+            out = gathered
+        else:
+            out[...] = gathered
+        out[:, :, 0, p, p] = 1.0  # the AGV's own cell
+        return out
+
+
+class ShortestView(LocalView):
+    """:class:`LocalView` whose distance channel is the shortest-path distance (unloaded
+    AGVs: every cell but ``#``/``P``; loaded AGVs: the static graph outside storage, a
+    storage cell only as a path's end). Walls and unreachable cells read 1.0."""
+
+    distance = "shortest"
+
+
+# The ``observation`` option: name -> builder class.
+OBSERVATIONS: dict[str, type[Observation]] = {
+    "paper": LocalView,
+    "shortest": ShortestView,
+}
+
+
+# ---------------------------------------------------------------------- global states
+@dataclass(frozen=True)
+class GlobalState:
+    """A global-state builder: ``fill(env, out)`` writes ``channels`` planes into ``out``
+    ``(B, channels, S, S)`` float32 (zeros on entry; the layout at the top-left corner)."""
+
+    channels: int
+    fill: Callable[[WarehouseBatch, np.ndarray], None]
+
+
+def fill_visits(env: WarehouseBatch, out: np.ndarray) -> None:
+    """Channel 0: visits of each cell this episode / (N * (t + 1)) (SPEC §5)."""
+    B, N = env.pos.shape
+    H, W = env.layout.rows, env.layout.cols
+    visits = env.visits[:, :-1] / (N * (env.t[:, None] + 1.0))
+    out[:, 0, :H, :W] = visits.reshape(B, H, W)
+
+
+def fill_rich(env: WarehouseBatch, out: np.ndarray) -> None:
+    """Channel 0 as :func:`fill_visits`, then 1 AGV positions, 2 loaded AGVs, 3 targets,
+    4 resting shelves (0/1 each)."""
+    fill_visits(env, out)
+    B, N = env.pos.shape
+    H, W = env.layout.rows, env.layout.cols
+    bidx = np.repeat(np.arange(B), N)
+    r, c = env.cell_row[env.pos].ravel(), env.cell_col[env.pos].ravel()
+    out[bidx, 1, r, c] = 1.0
+    out[bidx, 2, r, c] = env.loaded.ravel().astype(np.float32)
+    has = env.target.ravel() >= 0
+    tr, tc = env.cell_row[env.target].ravel(), env.cell_col[env.target].ravel()
+    out[bidx[has], 3, tr[has], tc[has]] = 1.0
+    out[:, 4, :H, :W] = env.shelf[:, :-1].reshape(B, H, W)
+
+
+# The ``state`` option: name -> global-state builder.
+STATES: dict[str, GlobalState] = {
+    "visits": GlobalState(1, fill_visits),
+    "rich": GlobalState(5, fill_rich),
+}
