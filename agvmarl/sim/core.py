@@ -45,6 +45,7 @@ from agvmarl.sim.grid import (
     STOP,
     Grid,
     TargetDistances,
+    row_offsets,
 )
 from agvmarl.sim.layout import Layout, load_layout
 from agvmarl.sim.metrics import SCALAR_METRICS, EpisodeMetrics, count_collisions
@@ -184,7 +185,7 @@ class WarehouseBatch:
         self.seeds = np.zeros(B, dtype=np.uint64)
         self.visits = np.zeros((B, HW1), dtype=np.int64)
         self.metrics = EpisodeMetrics(B, N)
-        self._env_offset = (np.arange(B) * HW1)[:, None]
+        self._env_offset = row_offsets(B, HW1)
         self._agent_ids = np.arange(N)
         self._occ = np.full((B, HW1), -1, dtype=np.int64)
         self._occ_set = np.zeros(0, dtype=np.int64)

@@ -11,6 +11,7 @@ simulator's path lengths, the planners and the throughput bound all call it.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
@@ -28,6 +29,16 @@ N_ACTIONS = 5
 # Direction of each action for each heading; STOP maps to column 4 of the neighbour table,
 # which is the cell itself.
 MOVE_DIR = np.array([[4, h, (h + 1) % 4, (h + 3) % 4, (h + 2) % 4] for h in range(4)])
+
+
+@lru_cache(maxsize=32)
+def row_offsets(rows: int, stride: int) -> np.ndarray:
+    """``(rows, 1)`` int64, read-only: ``i * stride``, where row ``i`` of a ``(rows, stride)``
+    array starts in its flat view (per-environment cells and agents in flat indices; cached,
+    since the hot path asks for the same few every step)."""
+    offsets = (np.arange(rows, dtype=np.int64) * stride)[:, None]
+    offsets.flags.writeable = False
+    return offsets
 
 
 def neighbour_table(rows: int, cols: int) -> np.ndarray:

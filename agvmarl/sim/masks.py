@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from agvmarl.sim.grid import STOP, Grid
+from agvmarl.sim.grid import STOP, Grid, row_offsets
 from agvmarl.sim.tasks import PICKING
 
 # pick(mask (E, N, 5), envs) -> (actions (E, N), final cells (E, N)) for environments envs
@@ -69,7 +69,7 @@ def compute_moves(
         claim: ``(B * (cells+1),)`` int64 scratch filled with N (kept by the caller).
     """
     B, N = pos.shape
-    env_offset = (np.arange(B) * shelf.shape[1])[:, None]
+    env_offset = row_offsets(B, shelf.shape[1])
     cand = grid.cand_table[pos * 4 + heading]  # (B, N, 5)
     flat_cand = cand + env_offset[..., None]
     ok = grid.passable[cand]
@@ -81,7 +81,7 @@ def compute_moves(
         ok[picking, 1:] = False
     occupant_at = occupant.reshape(-1)[flat_cand]  # (B, N, 5); -1 = empty at start
     empty = occupant_at < 0
-    occ_flat = np.maximum(occupant_at, 0) + (np.arange(B) * N)[:, None, None]
+    occ_flat = np.maximum(occupant_at, 0) + row_offsets(B, N)[..., None]
     occ_earlier = rank.reshape(-1)[occ_flat] < rank[..., None]
     state_mask = ok & empty
     state_mask[..., STOP] = True

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from agvmarl.sim.grid import row_offsets
+
 # The scalar metrics of SPEC §7, in the order of episode_metrics() (which adds "visits").
 SCALAR_METRICS = (
     "episode_reward",
@@ -115,8 +117,8 @@ def count_collisions(
     srt = np.sort(new, axis=1)
     shared = (srt[:, 1:] == srt[:, :-1]).sum(axis=1)
     # Swap: i moves onto j's old cell while j moves onto i's old cell.
-    j = occupant.reshape(-1)[new + (np.arange(B) * occupant.shape[1])[:, None]]  # who was here
-    j_new = new.reshape(-1)[np.maximum(j, 0) + (np.arange(B) * N)[:, None]]
+    j = occupant.reshape(-1)[new + row_offsets(B, occupant.shape[1])]  # who stood here
+    j_new = new.reshape(-1)[np.maximum(j, 0) + row_offsets(B, N)]
     swaps = ((j >= 0) & (j != np.arange(N)) & (j_new == old)).sum(axis=1) // 2
     bad_cell = ~passable[new] | (old_loaded & shelf_under & (new != old))
     return shared + swaps + bad_cell.sum(axis=1)

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from agvmarl.sim.grid import row_offsets
 from agvmarl.sim.rng import Draw
 
 if TYPE_CHECKING:
@@ -30,7 +31,7 @@ def advance(env: WarehouseBatch, status_before: np.ndarray, arrived: np.ndarray)
     """React to the AGVs that reached their target this step (``arrived`` ``(B, N)``, in the
     status ``status_before`` they had during the move), and count picking down."""
     flat_shelf, flat_req = env.shelf.reshape(-1), env.requested.reshape(-1)
-    here = env.pos + (np.arange(env.num_envs) * (env.n_cells + 1))[:, None]
+    here = env.pos + row_offsets(env.num_envs, env.n_cells + 1)
     lift = arrived & (status_before == TO_SHELF)
     deliver = arrived & (status_before == TO_PSE)
     lay_down = arrived & (status_before == TO_STORAGE)
