@@ -8,7 +8,7 @@ import json
 from agvmarl.cli import add_overrides_argument, seed_type
 from agvmarl.errors import ConfigError
 from agvmarl.policy import RandomPolicy, run_episodes
-from agvmarl.sim.config import warehouse_config_from_overrides
+from agvmarl.sim.config import registry_help, warehouse_config_from_overrides
 from agvmarl.sim.layout import Layout, generate_layout, load_layout
 
 
@@ -17,7 +17,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--layout", default="small", help="built-in name or layout file")
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--seed", type=seed_type, default=0)
-    add_overrides_argument(p, "warehouse option, e.g. --set pick_steps=5")
+    add_overrides_argument(
+        p, f"warehouse option, e.g. --set pick_steps=5 or --set reward=delivery ({registry_help()})"
+    )
     p.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
     p.set_defaults(func=run)
 

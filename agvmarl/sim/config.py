@@ -70,18 +70,24 @@ class WarehouseConfig:
             raise ConfigError(f"state_size must be >= 1, got {self.state_size}")
         if self.view_size < 1 or self.view_size % 2 == 0:
             raise ConfigError(f"view_size must be a positive odd number, got {self.view_size}")
-        for key, value, allowed in (
-            ("agent_order", self.agent_order, ("random", "fixed")),
-            ("idle", self.idle, ("stay", "return")),
-            ("observation", self.observation, tuple(OBSERVATIONS)),
-            ("reward", self.reward, tuple(REWARDS)),
-            ("state", self.state, tuple(STATES)),
-        ):
+        choices = {"agent_order": ("random", "fixed"), "idle": ("stay", "return")}
+        for key, allowed in {**choices, **registry_options()}.items():
+            value = getattr(self, key)
             if not isinstance(value, str) or value not in allowed:
                 raise ConfigError(f"{key} must be one of {', '.join(allowed)}; got {value!r}")
 
     def __post_init__(self) -> None:
         self.validate()
+
+
+def registry_options() -> dict[str, tuple[str, ...]]:
+    """The options that name an entry of a registry, with the names registered now."""
+    return {"observation": tuple(OBSERVATIONS), "reward": tuple(REWARDS), "state": tuple(STATES)}
+
+
+def registry_help() -> str:
+    """``"observation: paper, shortest; reward: …"`` for command-line help."""
+    return "; ".join(f"{key}: {', '.join(names)}" for key, names in registry_options().items())
 
 
 def as_warehouse_config(
