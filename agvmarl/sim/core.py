@@ -211,9 +211,10 @@ class WarehouseBatch:
         return self._occ
 
     def random_keys(
-        self, purpose: Draw, shape: tuple[int, ...], sub: int = 0, envs: np.ndarray | None = None
+        self, purpose: int, shape: tuple[int, ...], sub: int = 0, envs: np.ndarray | None = None
     ) -> np.ndarray:
-        """``(B, *shape)`` uint64 keys of one random draw (or ``(E, *shape)`` for ``envs``),
+        """``(B, *shape)`` uint64 keys of one random draw for ``purpose`` (a
+        :class:`~agvmarl.sim.rng.Draw` value), or ``(E, *shape)`` for ``envs`` only,
         from each environment's seed, episode and step (:func:`agvmarl.sim.rng.keys`)."""
         if envs is None:
             return keys(self.seeds, self.episode, self.t, purpose, shape, sub)

@@ -13,16 +13,14 @@ runs it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
 from agvmarl.sim.tasks import TO_PSE
 
 
-@dataclass(frozen=True)
-class Move:
+class Move(NamedTuple):
     """One step's move as a reward sees it, before the task cycle reacts (``(B, N)`` each).
 
     Attributes:

@@ -8,16 +8,15 @@ in step between environments, nothing extra to pickle).
 
 from __future__ import annotations
 
-from enum import IntEnum
-
 import numpy as np
 
 _U64 = np.uint64
 GOLDEN = _U64(0x9E3779B97F4A7C15)  # 2**64 / golden ratio, SplitMix64's increment
 
 
-class Draw(IntEnum):
-    """Purposes of random draws (one independent stream each)."""
+class Draw:
+    """Purposes of random draws (one independent stream each). Plain ints, not an IntEnum:
+    the hot path draws a dozen times a step, and enum lookups cost microseconds there."""
 
     CHARGER = 0  # starting charging cells
     HEADING = 1  # starting headings
@@ -40,7 +39,7 @@ def keys(
     seeds: np.ndarray,
     episode: np.ndarray,
     t: np.ndarray,
-    purpose: Draw,
+    purpose: int,
     shape: tuple[int, ...],
     sub: int = 0,
 ) -> np.ndarray:
@@ -49,14 +48,14 @@ def keys(
     Args:
         seeds: ``(E,)`` uint64 environment seeds.
         episode, t: ``(E,)`` episode counters and steps.
-        purpose: what the draw is for.
+        purpose: what the draw is for (a :class:`Draw` value).
         shape: keys per environment (e.g. one per storage cell).
         sub: sub-draw (assignment round, station, …) within one step and purpose.
     """
     # (episode, step) and (purpose, sub-draw) are hashed as separate 64-bit words, so no
     # two draws share a stream whatever the number of steps or sub-draws.
     step_word = episode.astype(np.uint64) * _U64(0x100000000) + t.astype(np.uint64)
-    draw_word = mix64(np.array([(int(purpose) << 32) | sub], dtype=np.uint64) + GOLDEN)
+    draw_word = mix64(np.array([(purpose << 32) | sub], dtype=np.uint64) + GOLDEN)
     base = mix64(mix64(seeds ^ mix64(step_word + GOLDEN)) ^ draw_word)
     size = int(np.prod(shape)) if shape else 1
     idx = (np.arange(1, size + 1, dtype=np.uint64) * GOLDEN).reshape(shape)
