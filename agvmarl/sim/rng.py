@@ -8,6 +8,8 @@ in step between environments, nothing extra to pickle).
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 _U64 = np.uint64
@@ -28,11 +30,36 @@ class Draw:
     RETURN = 7  # the charging cell an idle AGV heads for
 
 
+# The constants as 0-d arrays: NumPy applies them to small arrays faster than as scalars.
+_S30, _S27, _S31 = (np.array(k, dtype=np.uint64) for k in (30, 27, 31))
+_M1 = np.array(0xBF58476D1CE4E5B9, dtype=np.uint64)
+_M2 = np.array(0x94D049BB133111EB, dtype=np.uint64)
+_G = np.array(GOLDEN)
+_STEP_SHIFT = np.array(0x100000000, dtype=np.uint64)
+
+
 def mix64(x: np.ndarray) -> np.ndarray:
     """SplitMix64 finaliser on a uint64 array (a good 64-bit hash; wraps silently)."""
-    x = (x ^ (x >> _U64(30))) * _U64(0xBF58476D1CE4E5B9)
-    x = (x ^ (x >> _U64(27))) * _U64(0x94D049BB133111EB)
-    return x ^ (x >> _U64(31))
+    x = (x ^ (x >> _S30)) * _M1
+    x = (x ^ (x >> _S27)) * _M2
+    return x ^ (x >> _S31)
+
+
+@lru_cache(maxsize=4096)
+def _draw_word(purpose: int, sub: int) -> np.ndarray:
+    """``(1,)`` uint64 hash of (purpose, sub-draw), the same for every environment and step."""
+    word = mix64(np.array([(purpose << 32) | sub], dtype=np.uint64) + _G)
+    word.flags.writeable = False
+    return word
+
+
+@lru_cache(maxsize=256)
+def _index_words(shape: tuple[int, ...]) -> np.ndarray:
+    """``shape`` uint64: (index + 1) * GOLDEN, what tells the keys of one draw apart."""
+    size = int(np.prod(shape)) if shape else 1
+    idx = (np.arange(1, size + 1, dtype=np.uint64) * _G).reshape(shape)
+    idx.flags.writeable = False
+    return idx
 
 
 def keys(
@@ -54,9 +81,6 @@ def keys(
     """
     # (episode, step) and (purpose, sub-draw) are hashed as separate 64-bit words, so no
     # two draws share a stream whatever the number of steps or sub-draws.
-    step_word = episode.astype(np.uint64) * _U64(0x100000000) + t.astype(np.uint64)
-    draw_word = mix64(np.array([(purpose << 32) | sub], dtype=np.uint64) + GOLDEN)
-    base = mix64(mix64(seeds ^ mix64(step_word + GOLDEN)) ^ draw_word)
-    size = int(np.prod(shape)) if shape else 1
-    idx = (np.arange(1, size + 1, dtype=np.uint64) * GOLDEN).reshape(shape)
-    return mix64(base.reshape((-1,) + (1,) * len(shape)) + idx)
+    step_word = episode.astype(np.uint64) * _STEP_SHIFT + t.astype(np.uint64)
+    base = mix64(mix64(seeds ^ mix64(step_word + _G)) ^ _draw_word(purpose, sub))
+    return mix64(base.reshape((-1,) + (1,) * len(shape)) + _index_words(shape))
