@@ -12,8 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from agvmarl.cli import add_overrides_argument, seed_type
-from agvmarl.config import HELD_OUT_SEED
 from agvmarl.errors import AgvmarlError, ConfigError
+from agvmarl.rundir import HELD_OUT_SEED, files
 
 DEFAULT_ALGOS = "qmix-local,qmix,vdn,iql"
 
@@ -254,6 +254,7 @@ def _run_grid(
     dry_run: bool = False,
 ) -> int:
     from agvmarl.experiments import sweep
+    from agvmarl.experiments.signals import sigterm_as_interrupt
 
     _check_backend_args(args)
     run_fn = sweep.run_one
@@ -278,10 +279,8 @@ def _run_grid(
             print(f"{'resume' if spec.resume else 'run   '} {spec.name} -> {spec.run_dir}")
         print(f"{len(todo)} to run, {len(skipped)} finished")
         return 0
-    if not args.synthetic:
-        sweep.require_backends(specs)
     sweep.write_manifest(out, algos, layouts, seeds, preset, args.overrides, args.synthetic)
-    with sweep.sigterm_as_interrupt():
+    with sigterm_as_interrupt():
         report = sweep.run_sweep(
             specs,
             run_fn,
@@ -314,16 +313,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return _run_grid(Path(args.out), algos, layouts, seeds, args.preset, args, args.dry_run)
 
 
-def paper_grid(
-    quick: bool, planners: bool = True, synthetic: bool = False
-) -> tuple[list[str], list[str], list[int], str]:
+def paper_grid(quick: bool, planners: bool = True) -> tuple[list[str], list[str], list[int], str]:
     """``(algos, layouts, seeds, preset)`` of ``agvmarl reproduce`` (``--quick``: minutes)."""
-    from agvmarl.experiments.sweep import LEARNER_ALGOS, PAPER_PLANNERS, available_planners
+    from agvmarl.experiments.sweep import PAPER_LEARNERS, PAPER_PLANNERS
 
-    algos = list(LEARNER_ALGOS)
+    algos = list(PAPER_LEARNERS)
     if planners:
-        offered = PAPER_PLANNERS if synthetic else available_planners()
-        algos += [f"planner:{n}" for n in PAPER_PLANNERS if n in offered]
+        algos += [f"planner:{n}" for n in PAPER_PLANNERS]
     if quick:
         return algos, ["small"], [0, 1], "quick"
     return algos, ["small", "large"], [0, 1, 2, 3, 4], "paper"
@@ -344,7 +340,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from agvmarl.experiments.report import write_report
     from agvmarl.experiments.sweep import algo_dirname
 
-    algos, layouts, seeds, grid = paper_grid(args.quick, not args.no_planners, args.synthetic)
+    algos, layouts, seeds, grid = paper_grid(args.quick, not args.no_planners)
     preset: str | None = grid
     out = Path(args.out or ("results/quick" if args.quick else "results/paper"))
     print(
@@ -368,7 +364,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         out / "runs" / layout / algo_dirname(a) / f"seed{seeds[0]}" for a in ("qmix-local", "iql")
     ]
     try:
-        chosen = [sources.from_run(p) for p in pick if (p / "config.yaml").is_file()]
+        chosen = [sources.from_run(p) for p in pick if files(p).config.is_file()]
         if chosen:
             fig, _ = heatmap.heatmaps(chosen, out / "figures" / f"heatmap_{layout}.png")
             print(f"wrote {fig}")
@@ -500,13 +496,13 @@ def _write_transfer(
     loses at most the cell in progress and ``resume`` plays only the rest; the finished
     table replaces ``OUT`` and ``OUT.csv`` (an earlier table stays until then).
     """
+    from agvmarl.experiments.tables import write_section
     from agvmarl.experiments.transfer import (
         append_transfer_csv,
         evaluate_transfer,
         learner_runs,
         read_transfer_csv,
-        transfer_markdown,
-        write_transfer_csv,
+        transfer_section,
     )
 
     runs = learner_runs(sources)
@@ -544,10 +540,9 @@ def _write_transfer(
             file=sys.stderr,
         )
         raise
-    out.write_text(transfer_markdown(cells))
-    csv_path = write_transfer_csv(cells, out.with_suffix(".csv"))
+    md_path, csv_path = write_section(transfer_section(cells), out)
     partial.unlink(missing_ok=True)
-    print(f"wrote {out}\nwrote {csv_path}")
+    print(f"wrote {md_path}\nwrote {csv_path}")
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
