@@ -6,7 +6,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
-from agvmarl.config import from_mapping, nest, parse_override
+from agvmarl.config import from_mapping, nest, opt, parse_override
 from agvmarl.errors import ConfigError
 from agvmarl.sim.observe import OBSERVATIONS, STATES
 from agvmarl.sim.rewards import REWARDS
@@ -32,17 +32,25 @@ class WarehouseConfig:
         "(distance=manhattan: the defaults, observation=paper + reward=paper)",
     }
 
-    n_agents: int | None = None
-    station_capacity: int | None = None
-    pick_steps: int = 3
-    max_steps: int = 500
-    agent_order: Literal["random", "fixed"] = "random"
-    idle: Literal["stay", "return"] = "stay"
-    observation: str = "paper"
-    reward: str = "paper"
-    state: str = "visits"
-    state_size: int = 20
-    view_size: int = 9
+    n_agents: int | None = opt(None, "AGVs; null: one per charging cell 'C' of the layout")
+    station_capacity: int | None = opt(
+        None, "open tasks per picking station; null: ceil(AGVs / stations)"
+    )
+    pick_steps: int = opt(3, "steps an AGV stays PICKING at the entrance")
+    max_steps: int = opt(500, "steps of an episode (then it is truncated)")
+    agent_order: Literal["random", "fixed"] = opt(
+        "random", "commit order of a step: random (drawn every step) or fixed (agent index)"
+    )
+    idle: Literal["stay", "return"] = opt(
+        "stay", "AGVs without a task: stay, or return to a free charging cell"
+    )
+    observation: str = opt(
+        "paper", f"local observation (sim.observe.OBSERVATIONS): {', '.join(OBSERVATIONS)}"
+    )
+    reward: str = opt("paper", f"reward (sim.rewards.REWARDS): {', '.join(REWARDS)}")
+    state: str = opt("visits", f"global state (sim.observe.STATES): {', '.join(STATES)}")
+    state_size: int = opt(20, "side of the global state's grid (>= the layout's rows, cols)")
+    view_size: int = opt(9, "side of an AGV's local view (odd)")
 
     def validate(self) -> None:
         for key in (
