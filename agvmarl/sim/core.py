@@ -274,7 +274,8 @@ class WarehouseBatch:
         np.add.at(self.visits.reshape(-1), (self.pos + self._env_offset).ravel(), 1)
         self.metrics.reset()
         tasks.assign(self)
-        tasks.send_idle_home(self)
+        if self.config.idle == "return":
+            tasks.send_idle_home(self)
         self._refresh_distances()
         self._draw_order()
 
@@ -426,9 +427,10 @@ class WarehouseBatch:
 
         # 4. Task cycle (SPEC §2).
         self.metrics.add_step(global_reward_exact, status_before == WAITING, overridden, collisions)
-        tasks.advance(self, status_before, arrived)
+        tasks.advance(self, status_before, arrived, self.config.pick_steps)
         tasks.assign(self)
-        tasks.send_idle_home(self)
+        if self.config.idle == "return":
+            tasks.send_idle_home(self)
         self._refresh_distances()
         self._draw_order()
         truncated = self.t >= self.config.max_steps

@@ -12,12 +12,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import lru_cache
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar, Protocol
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from agvmarl.sim.layout import Layout
 
 # Heading/direction codes and their (d_row, d_col): N, E, S, W.
 DIRECTIONS = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)
@@ -89,6 +86,30 @@ def breadth_first(
     return dist
 
 
+class LayoutCells(Protocol):
+    """What :class:`Grid` reads of a :class:`~agvmarl.sim.layout.Layout` (this module sits
+    below layout.py, whose validation uses :func:`breadth_first`)."""
+
+    @property
+    def rows(self) -> int: ...
+    @property
+    def cols(self) -> int: ...
+    @property
+    def passable_unloaded(self) -> np.ndarray: ...
+    @property
+    def is_storage(self) -> np.ndarray: ...
+    @property
+    def storage_cells(self) -> np.ndarray: ...
+    @property
+    def charger_cells(self) -> np.ndarray: ...
+    @property
+    def pse_cells(self) -> np.ndarray: ...
+    @property
+    def pse_station(self) -> np.ndarray: ...
+    @property
+    def n_stations(self) -> int: ...
+
+
 class Grid:
     """Everything about a layout that never changes during an episode.
 
@@ -99,7 +120,7 @@ class Grid:
             ``passable`` is for an unloaded AGV: every cell but ``#`` and ``P``.
         cell_row, cell_col: ``(cells+1,)`` row and column (-1 at the sentinel).
         storage_cells, pse_cells, charger_cells: flat cells of the layout's kinds;
-            ``station_pses[s]`` the entrances of station ``s``.
+            ``station_pses[s]`` the entrances of station ``s`` (``n_stations`` of them).
         norm: ``rows + cols - 2`` (at least 1), the distance normaliser of SPEC §5.
         pad, padded_side, padded_cells: the layout placed at ``(pad, pad)`` of a square grid
             of ``padded_side`` cells a side, so that every ``view_size`` window lies inside it
@@ -111,8 +132,8 @@ class Grid:
         unreachable: the distance of cells no path reaches.
     """
 
-    def __init__(self, layout: Layout, view_size: int) -> None:
-        self.layout = lay = layout
+    def __init__(self, layout: LayoutCells, view_size: int) -> None:
+        lay = layout
         H, W = lay.rows, lay.cols
         self.rows, self.cols = H, W
         self.n_cells = HW = H * W
@@ -129,6 +150,7 @@ class Grid:
         self.is_charger[lay.charger_cells] = True
         self.storage_cells = lay.storage_cells
         self.pse_cells = lay.pse_cells
+        self.n_stations = lay.n_stations
         self.station_pses = [lay.pse_cells[lay.pse_station == s] for s in range(lay.n_stations)]
         self.charger_cells = lay.charger_cells
         self.norm = float(H + W - 2) if H + W > 2 else 1.0

@@ -18,14 +18,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
 from agvmarl.sim.grid import Grid, TargetDistances
-
-if TYPE_CHECKING:
-    from agvmarl.sim.core import WarehouseBatch
+from agvmarl.sim.state import WarehouseState
 
 
 class Observation:
@@ -55,15 +53,15 @@ class Observation:
         bound is 0)."""
         raise NotImplementedError
 
-    def reset(self, env: WarehouseBatch) -> None:
+    def reset(self, env: WarehouseState) -> None:
         """The episodes of ``env`` start (AGVs placed, shelves on their cells)."""
 
     def moved(
-        self, env: WarehouseBatch, envs: np.ndarray, old: np.ndarray, new: np.ndarray
+        self, env: WarehouseState, envs: np.ndarray, old: np.ndarray, new: np.ndarray
     ) -> None:
         """AGVs of environments ``envs`` moved from cells ``old`` to ``new`` (``(M,)`` each)."""
 
-    def __call__(self, env: WarehouseBatch, out: np.ndarray | None = None) -> np.ndarray:
+    def __call__(self, env: WarehouseState, out: np.ndarray | None = None) -> np.ndarray:
         """``(B, N, *shape)`` float32 observations of every AGV (into ``out`` if given)."""
         raise NotImplementedError
 
@@ -173,7 +171,7 @@ class LocalView(Observation):
         values[:, 4:] = (free & ~resting)[:, None]
         flat[index] = values
 
-    def reset(self, env: WarehouseBatch) -> None:
+    def reset(self, env: WarehouseState) -> None:
         S = self.grid.padded_side
         for h in range(4):
             self._stand[:, :, h] = np.rot90(self.grid.padded_passable.reshape(S, S), k=h)
@@ -183,12 +181,12 @@ class LocalView(Observation):
         self._paint(env.shelf, np.repeat(np.arange(B), N), env.pos.ravel(), occupied=True)
 
     def moved(
-        self, env: WarehouseBatch, envs: np.ndarray, old: np.ndarray, new: np.ndarray
+        self, env: WarehouseState, envs: np.ndarray, old: np.ndarray, new: np.ndarray
     ) -> None:
         self._paint(env.shelf, envs, old, occupied=False)
         self._paint(env.shelf, envs, new, occupied=True)
 
-    def __call__(self, env: WarehouseBatch, out: np.ndarray | None = None) -> np.ndarray:
+    def __call__(self, env: WarehouseState, out: np.ndarray | None = None) -> np.ndarray:
         B, N = env.pos.shape
         v, p, S = self.view_size, self.grid.pad, self.grid.padded_side
         heading, pos, rows = env.heading, env.pos, self.distances.rows
@@ -235,29 +233,29 @@ class GlobalState:
     ``(B, channels, S, S)`` float32 (zeros on entry; the layout at the top-left corner)."""
 
     channels: int
-    fill: Callable[[WarehouseBatch, np.ndarray], None]
+    fill: Callable[[WarehouseState, np.ndarray], None]
 
 
-def fill_visits(env: WarehouseBatch, out: np.ndarray) -> None:
+def fill_visits(env: WarehouseState, out: np.ndarray) -> None:
     """Channel 0: visits of each cell this episode / (N * (t + 1)) (SPEC §5)."""
     B, N = env.pos.shape
-    H, W = env.layout.rows, env.layout.cols
+    H, W = env.grid.rows, env.grid.cols
     visits = env.visits[:, :-1] / (N * (env.t[:, None] + 1.0))
     out[:, 0, :H, :W] = visits.reshape(B, H, W)
 
 
-def fill_rich(env: WarehouseBatch, out: np.ndarray) -> None:
+def fill_rich(env: WarehouseState, out: np.ndarray) -> None:
     """Channel 0 as :func:`fill_visits`, then 1 AGV positions, 2 loaded AGVs, 3 targets,
     4 resting shelves (0/1 each)."""
     fill_visits(env, out)
     B, N = env.pos.shape
-    H, W = env.layout.rows, env.layout.cols
+    H, W = env.grid.rows, env.grid.cols
     bidx = np.repeat(np.arange(B), N)
-    r, c = env.cell_row[env.pos].ravel(), env.cell_col[env.pos].ravel()
+    r, c = env.grid.cell_row[env.pos].ravel(), env.grid.cell_col[env.pos].ravel()
     out[bidx, 1, r, c] = 1.0
     out[bidx, 2, r, c] = env.loaded.ravel().astype(np.float32)
     has = env.target.ravel() >= 0
-    tr, tc = env.cell_row[env.target].ravel(), env.cell_col[env.target].ravel()
+    tr, tc = env.grid.cell_row[env.target].ravel(), env.grid.cell_col[env.target].ravel()
     out[bidx[has], 3, tr[has], tc[has]] = 1.0
     out[:, 4, :H, :W] = env.shelf[:, :-1].reshape(B, H, W)
 

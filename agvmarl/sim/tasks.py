@@ -4,21 +4,18 @@ An AGV goes WAITING → TO_SHELF (a station's task) → TO_PSE (carrying the she
 (``pick_steps`` steps at the entrance) → TO_STORAGE (a random free storage cell) → WAITING.
 Each arrow of a leg starts the leg's path-length bookkeeping (``path_optimality``).
 
-The functions update the state arrays of a :class:`~agvmarl.sim.core.WarehouseBatch` in
-place, vectorised over environments; the loops are over assignment rounds and stations.
+The functions update the state arrays of a :class:`~agvmarl.sim.state.WarehouseState` (the
+core's) in place, vectorised over environments; the loops are over assignment rounds and
+stations.
 """
 
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agvmarl.sim.grid import row_offsets
 from agvmarl.sim.rng import Draw
-
-if TYPE_CHECKING:
-    from agvmarl.sim.core import WarehouseBatch
+from agvmarl.sim.state import WarehouseState
 
 # AGV status (SPEC §2).
 WAITING, TO_SHELF, TO_PSE, PICKING, TO_STORAGE = range(5)
@@ -27,9 +24,12 @@ STATUS_NAMES = ("WAITING", "TO_SHELF", "TO_PSE", "PICKING", "TO_STORAGE")
 _NO_KEY = np.uint64(0)  # below every drawn key: argmax over keys skips cells marked so
 
 
-def advance(env: WarehouseBatch, status_before: np.ndarray, arrived: np.ndarray) -> None:
+def advance(
+    env: WarehouseState, status_before: np.ndarray, arrived: np.ndarray, pick_steps: int
+) -> None:
     """React to the AGVs that reached their target this step (``arrived`` ``(B, N)``, in the
-    status ``status_before`` they had during the move), and count picking down."""
+    status ``status_before`` they had during the move), and count picking down: an AGV
+    picks for ``pick_steps`` steps after its delivery."""
     flat_shelf, flat_req = env.shelf.reshape(-1), env.requested.reshape(-1)
     here = env.pos + row_offsets(env.num_envs, env.n_cells + 1)
     lift = arrived & (status_before == TO_SHELF)
@@ -49,7 +49,7 @@ def advance(env: WarehouseBatch, status_before: np.ndarray, arrived: np.ndarray)
     if deliver.any():
         env.metrics.add_deliveries(deliver)
         env.status[deliver] = PICKING
-        env.pick_timer[deliver] = env.config.pick_steps + 1  # counted down below
+        env.pick_timer[deliver] = pick_steps + 1  # counted down below
         env.target[deliver] = -1
     picking = env.status == PICKING
     if picking.any():
@@ -69,13 +69,13 @@ def advance(env: WarehouseBatch, status_before: np.ndarray, arrived: np.ndarray)
         env.target[home] = -1
 
 
-def start_legs(env: WarehouseBatch, b: np.ndarray, n: np.ndarray, loaded: bool) -> None:
+def start_legs(env: WarehouseState, b: np.ndarray, n: np.ndarray, loaded: bool) -> None:
     """Agents ``(b, n)`` got a new target now: remember when, and its shortest length."""
     optimal = env.grid.path_lengths(env.target[b, n], env.pos[b, n], loaded)
     env.metrics.start_legs(b, n, env.t[b], optimal)
 
 
-def send_to_storage(env: WarehouseBatch, done: np.ndarray) -> None:
+def send_to_storage(env: WarehouseState, done: np.ndarray) -> None:
     """AGVs whose picking ended (``done`` ``(B, N)``) get a random free storage cell, one at a
     time per env; their station's task closes."""
     flat_res = env.reserved.reshape(-1)
@@ -98,11 +98,11 @@ def send_to_storage(env: WarehouseBatch, done: np.ndarray) -> None:
         rnd += 1
 
 
-def assign(env: WarehouseBatch) -> None:
+def assign(env: WarehouseState) -> None:
     """Stations (in random order) below capacity give random free shelves to random
     waiting AGVs, round after round while both exist (SPEC §2)."""
     cells = env.grid.storage_cells
-    S = env.layout.n_stations
+    S = env.grid.n_stations
     for rnd in range(env.n_agents + 1):
         waiting = env.status == WAITING  # returning idle AGVs can be assigned too
         free_shelf = env.shelf[:, cells] & ~env.requested[:, cells]
@@ -139,11 +139,9 @@ def assign(env: WarehouseBatch) -> None:
             free_shelf[rows, k] = False
 
 
-def send_idle_home(env: WarehouseBatch) -> None:
+def send_idle_home(env: WarehouseState) -> None:
     """``idle="return"``: waiting AGVs off a charging cell head for a random free one (not
     occupied, not another AGV's target)."""
-    if env.config.idle != "return":
-        return
     need = (env.status == WAITING) & (env.target < 0) & ~env.grid.is_charger[env.pos]
     if not need.any():
         return
