@@ -14,7 +14,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import torch
 from torch import nn
@@ -23,15 +23,26 @@ from torch.nn import functional as F
 from agvmarl.errors import ConfigError
 from agvmarl.learn.networks import Encoder
 
-if TYPE_CHECKING:
-    from agvmarl.learn.config import TrainConfig
+
+class MixerSizes(Protocol):
+    """What a mixer factory reads of a run's config (a TrainConfig has these fields; the
+    mixers do not import the config module, which reads :data:`MIXERS` to validate)."""
+
+    @property
+    def state_channels(self) -> list[int]: ...
+    @property
+    def state_embed(self) -> int: ...
+    @property
+    def mixing_embed(self) -> int: ...
+    @property
+    def hypernet_hidden(self) -> int: ...
 
 
 class VDNMixer(nn.Module):
     """``q (..., N)``, ``state (..., *state_shape)`` (ignored) -> ``Q_tot (...)``."""
 
     @classmethod
-    def from_config(cls, cfg: TrainConfig, n_agents: int, state_shape: tuple[int, ...]) -> VDNMixer:
+    def from_config(cls, cfg: MixerSizes, n_agents: int, state_shape: tuple[int, ...]) -> VDNMixer:
         return cls()
 
     def forward(self, q: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
@@ -78,7 +89,7 @@ class QMixer(nn.Module):
         )
 
     @classmethod
-    def from_config(cls, cfg: TrainConfig, n_agents: int, state_shape: tuple[int, ...]) -> QMixer:
+    def from_config(cls, cfg: MixerSizes, n_agents: int, state_shape: tuple[int, ...]) -> QMixer:
         """The QMIX mixer of a run: sizes from ``state_*``, ``mixing_embed``, ``hypernet_*``."""
         return cls(
             n_agents,
@@ -106,14 +117,14 @@ class QMixer(nn.Module):
         return ((hidden * w2).sum(dim=-1) + v).reshape(lead)
 
 
-def no_mixer(cfg: TrainConfig, n_agents: int, state_shape: tuple[int, ...]) -> None:
+def no_mixer(cfg: MixerSizes, n_agents: int, state_shape: tuple[int, ...]) -> None:
     """IQL: no Q_tot, so no global loss (a config with this mixer needs ``w_global=0``)."""
     return None
 
 
 # A mixer's factory: ``(run config, N, state shape) -> the mixer module, or None``. Its
 # module maps ``q (..., N)`` and ``state (..., *state_shape)`` to ``Q_tot (...)``.
-MixerFactory = Callable[["TrainConfig", int, tuple[int, ...]], nn.Module | None]
+MixerFactory = Callable[[MixerSizes, int, tuple[int, ...]], nn.Module | None]
 
 MIXERS: dict[str, MixerFactory] = {
     "none": no_mixer,
@@ -123,14 +134,10 @@ MIXERS: dict[str, MixerFactory] = {
 
 
 def make_mixer(
-    name: str, n_agents: int, state_shape: Sequence[int], cfg: TrainConfig | None = None
+    name: str, n_agents: int, state_shape: Sequence[int], cfg: MixerSizes
 ) -> nn.Module | None:
     """The mixer registered as ``name`` (None for ``"none"``), sized by ``cfg`` (a run's
-    config; the defaults when None); ConfigError naming the known mixers if unknown."""
+    config); ConfigError naming the known mixers if unknown."""
     if name not in MIXERS:
         raise ConfigError(f"unknown mixer {name!r}; known mixers: {', '.join(MIXERS)}")
-    if cfg is None:
-        from agvmarl.learn.config import TrainConfig
-
-        cfg = TrainConfig()
     return MIXERS[name](cfg, n_agents, tuple(int(s) for s in state_shape))

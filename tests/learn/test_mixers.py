@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from agvmarl.errors import ConfigError
-from agvmarl.learn.config import ALGOS, resolve_config
+from agvmarl.learn.config import ALGOS, TrainConfig, resolve_config
 from agvmarl.learn.learner import Learner
 from agvmarl.learn.mixers import MIXERS, make_mixer, no_mixer
 
@@ -77,4 +77,4 @@ def test_a_mixer_added_to_the_registry_is_validated_built_and_trained(
 
 def test_unknown_mixer_names_the_known_ones() -> None:
     with pytest.raises(ConfigError, match="unknown mixer 'attention'; known mixers: none, vdn"):
-        make_mixer("attention", N, STATE)
+        make_mixer("attention", N, STATE, TrainConfig())

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from agvmarl.errors import ConfigError
+from agvmarl.learn.config import TrainConfig
 from agvmarl.learn.mixers import QMixer, VDNMixer, make_mixer
 from agvmarl.learn.networks import AgentNetwork
 
@@ -90,7 +91,7 @@ def test_qmix_depends_on_state_and_handles_leading_dims() -> None:
 def test_vdn_is_the_sum_and_iql_has_no_mixer() -> None:
     q = torch.randn(3, 6, 4)
     torch.testing.assert_close(VDNMixer()(q, None), q.sum(-1))
-    assert make_mixer("none", 4, (1, 20, 20)) is None
+    assert make_mixer("none", 4, (1, 20, 20), TrainConfig()) is None
     assert list(VDNMixer().parameters()) == []
 
 
