@@ -12,6 +12,8 @@ with one job each:
 * :mod:`agvmarl.sim.rewards` — rewards (registry);
 * :mod:`agvmarl.sim.tasks` — the task cycle: assignment, legs, storage returns, idle return;
 * :mod:`agvmarl.sim.metrics` — the SPEC §7 metric sums and the collision check.
+* :mod:`agvmarl.sim.state` — the protocol through which tasks and observations see this
+  class's state.
 
 Everything is vectorised over environments and agents; the only Python loops are over
 short, fixed things (fixed-point iterations of the sequential mask, stations in an
