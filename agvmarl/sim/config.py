@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
-from agvmarl.config import from_mapping, nest, parse_override
+from agvmarl.config import from_mapping, nest, opt, parse_override
 from agvmarl.errors import ConfigError
+from agvmarl.sim.observe import OBSERVATIONS, STATES
+from agvmarl.sim.rewards import REWARDS
 
 
 @dataclass(frozen=True)
@@ -18,18 +20,37 @@ class WarehouseConfig:
     ⌈AGVs / stations⌉ of the layout. With that capacity every AGV that lays a shelf down gets
     a new task at once (slots ≥ AGVs), so nobody waits and ``idle`` only matters with a smaller
     ``station_capacity`` (docs/simulator.md, "When AGVs wait at all").
+
+    ``observation``, ``reward`` and ``state`` name entries of the registries
+    :data:`~agvmarl.sim.observe.OBSERVATIONS`, :data:`~agvmarl.sim.rewards.REWARDS` and
+    :data:`~agvmarl.sim.observe.STATES`; the defaults are the paper's (SPEC §5, §6).
     """
 
-    n_agents: int | None = None
-    station_capacity: int | None = None
-    pick_steps: int = 3
-    max_steps: int = 500
-    agent_order: Literal["random", "fixed"] = "random"
-    idle: Literal["stay", "return"] = "stay"
-    distance: Literal["manhattan", "shortest"] = "manhattan"
-    state: Literal["visits", "rich"] = "visits"
-    state_size: int = 20
-    view_size: int = 9
+    # Options that no longer exist, with what replaced them (from_mapping names them).
+    REPLACED_KEYS: ClassVar[dict[str, str]] = {
+        "distance": "distance=shortest is now observation=shortest + reward=shortest "
+        "(distance=manhattan: the defaults, observation=paper + reward=paper)",
+    }
+
+    n_agents: int | None = opt(None, "AGVs; null: one per charging cell 'C' of the layout")
+    station_capacity: int | None = opt(
+        None, "open tasks per picking station; null: ceil(AGVs / stations)"
+    )
+    pick_steps: int = opt(3, "steps an AGV stays PICKING at the entrance")
+    max_steps: int = opt(500, "steps of an episode (then it is truncated)")
+    agent_order: Literal["random", "fixed"] = opt(
+        "random", "commit order of a step: random (drawn every step) or fixed (agent index)"
+    )
+    idle: Literal["stay", "return"] = opt(
+        "stay", "AGVs without a task: stay, or return to a free charging cell"
+    )
+    observation: str = opt(
+        "paper", f"local observation (sim.observe.OBSERVATIONS): {', '.join(OBSERVATIONS)}"
+    )
+    reward: str = opt("paper", f"reward (sim.rewards.REWARDS): {', '.join(REWARDS)}")
+    state: str = opt("visits", f"global state (sim.observe.STATES): {', '.join(STATES)}")
+    state_size: int = opt(20, "side of the global state's grid (>= the layout's rows, cols)")
+    view_size: int = opt(9, "side of an AGV's local view (odd)")
 
     def validate(self) -> None:
         for key in (
@@ -57,17 +78,24 @@ class WarehouseConfig:
             raise ConfigError(f"state_size must be >= 1, got {self.state_size}")
         if self.view_size < 1 or self.view_size % 2 == 0:
             raise ConfigError(f"view_size must be a positive odd number, got {self.view_size}")
-        for key, value, allowed in (
-            ("agent_order", self.agent_order, ("random", "fixed")),
-            ("idle", self.idle, ("stay", "return")),
-            ("distance", self.distance, ("manhattan", "shortest")),
-            ("state", self.state, ("visits", "rich")),
-        ):
-            if value not in allowed:
+        choices = {"agent_order": ("random", "fixed"), "idle": ("stay", "return")}
+        for key, allowed in {**choices, **registry_options()}.items():
+            value = getattr(self, key)
+            if not isinstance(value, str) or value not in allowed:
                 raise ConfigError(f"{key} must be one of {', '.join(allowed)}; got {value!r}")
 
     def __post_init__(self) -> None:
         self.validate()
+
+
+def registry_options() -> dict[str, tuple[str, ...]]:
+    """The options that name an entry of a registry, with the names registered now."""
+    return {"observation": tuple(OBSERVATIONS), "reward": tuple(REWARDS), "state": tuple(STATES)}
+
+
+def registry_help() -> str:
+    """``"observation: paper, shortest; reward: …"`` for command-line help."""
+    return "; ".join(f"{key}: {', '.join(names)}" for key, names in registry_options().items())
 
 
 def as_warehouse_config(

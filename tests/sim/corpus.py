@@ -43,7 +43,7 @@ OPTION_SETS: dict[str, dict[str, Any]] = {
     "pick_steps=0": {"pick_steps": 0},
     "agent_order=fixed": {"agent_order": "fixed"},
     "state=rich": {"state": "rich"},
-    "distance=shortest": {"distance": "shortest"},
+    "observation=shortest, reward=shortest": {"observation": "shortest", "reward": "shortest"},
     "n_agents=1": {"n_agents": 1},
     "n_agents=half, station_capacity=2, idle=return": {
         "n_agents": "half",

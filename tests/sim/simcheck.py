@@ -409,7 +409,7 @@ def run_checked(
         new = [snap(core, b) for b in range(B)]
         if chosen and order is None:
             assert not result.overridden.any(), "an action chosen by choose() was overridden"
-        manhattan_rewards = core.config.distance == "manhattan"
+        manhattan_rewards = core.config.reward == "paper"
         for b in range(B):
             check_state(grid, new[b], n_shelves)
             deliveries[b] += check_transition(

@@ -62,7 +62,9 @@ def test_invariants_builtin_layouts(layout: str, policy: str) -> None:
 
 
 def test_invariants_shortest_distance_and_rich_state() -> None:
-    core = WarehouseBatch("small", num_envs=2, distance="shortest", state="rich", max_steps=50)
+    core = WarehouseBatch(
+        "small", num_envs=2, observation="shortest", reward="shortest", state="rich", max_steps=50
+    )
     run_checked(core, "greedy", 50, seed=5)
     state = core.state()
     assert state.shape == (2, 5, 20, 20)
