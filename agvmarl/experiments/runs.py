@@ -229,7 +229,8 @@ def group_runs(runs: list[Run]) -> dict[str, dict[str, list[Run]]]:
     return out
 
 
-_WAREHOUSE_FIELDS = set(WarehouseConfig.__dataclass_fields__)
+# Options a run may record: today's, and replaced ones (refused by name, not dropped).
+_WAREHOUSE_FIELDS = set(WarehouseConfig.__dataclass_fields__) | set(WarehouseConfig.REPLACED_KEYS)
 
 
 def warehouse_config(config: Mapping[str, Any]) -> WarehouseConfig:

@@ -156,3 +156,12 @@ def test_a_cell_that_is_not_a_number_is_named(tmp_path):
     run_dir = write_run(tmp_path / "r", {"algo": "iql", "layout": "small", "seed": 0}, rows)
     with pytest.raises(AgvmarlError, match=r"metrics.csv: line 3, column deliveries: '1,5x'"):
         read_run(run_dir)
+
+
+def test_a_run_with_a_replaced_warehouse_option_is_refused_by_name() -> None:
+    from agvmarl.errors import ConfigError
+    from agvmarl.experiments.runs import warehouse_config
+
+    with pytest.raises(ConfigError, match="distance was replaced"):
+        warehouse_config({"algo": "iql", "env": {"distance": "shortest"}})
+    assert warehouse_config({"env": {"pick_steps": 4}}).pick_steps == 4
