@@ -22,6 +22,41 @@ COMMAND_MODULES = (
     "agvmarl.planners.cli",
 )
 
+# The modules of pyproject.toml's optional dependencies: module -> (distribution, extra). A
+# command that fails to import one says which extra installs it instead of a traceback
+# (tests/test_packaging.py keeps this equal to the extras of pyproject.toml).
+OPTIONAL_MODULES: dict[str, tuple[str, str]] = {
+    "torch": ("torch", "learn"),
+    "tensorboard": ("tensorboard", "learn"),
+    "rich": ("rich", "learn"),
+    "matplotlib": ("matplotlib", "experiments"),
+    "PIL": ("pillow", "experiments"),
+    "ray": ("ray", "ray"),
+    "rware": ("rware", "bench"),
+}
+
+
+def missing_extra(exc: BaseException | None) -> tuple[str, str] | None:
+    """``(distribution, extra)`` when ``exc`` is, or was raised from or while handling, the
+    failed import of an optional dependency (``("torch", "learn")``); None for any other
+    error. The chain is followed as a traceback shows it (``raise … from None`` hides it)."""
+    seen: set[int] = set()  # a chain set by hand may loop
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, ModuleNotFoundError) and exc.name:
+            found = OPTIONAL_MODULES.get(exc.name.partition(".")[0])
+            if found is not None:
+                return found
+        exc = _shown_cause(exc)
+    return None
+
+
+def _shown_cause(exc: BaseException) -> BaseException | None:
+    """The exception a traceback of ``exc`` shows before it, if any."""
+    if exc.__cause__ is not None or exc.__suppress_context__:
+        return exc.__cause__
+    return exc.__context__
+
 
 def add_overrides_argument(parser: argparse.ArgumentParser, help: str) -> None:
     """The ``--set KEY=VALUE`` option (repeatable) that every configurable command takes."""
@@ -73,7 +108,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
         return int(args.func(args) or 0)
     except AgvmarlError as exc:
-        print(f"agvmarl: error: {exc}", file=sys.stderr)
+        message = str(exc)
+        found = missing_extra(_shown_cause(exc))
+        if found is not None and "pip install" not in message:
+            message += f"; pip install 'agvmarl[{found[1]}]' installs it"
+        print(f"agvmarl: error: {message}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:  # an optional dependency (an extra) is not installed
+        found = missing_extra(exc)
+        if found is None:
+            raise
+        distribution, extra = found
+        print(
+            f"agvmarl: error: this command needs {distribution}, which is not installed: "
+            f"pip install 'agvmarl[{extra}]'",
+            file=sys.stderr,
+        )
         return 2
     except KeyboardInterrupt:
         print("agvmarl: interrupted", file=sys.stderr)
