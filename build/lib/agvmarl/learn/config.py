@@ -1,0 +1,287 @@
+"""The learners' typed configuration, presets and how a run's config is resolved.
+
+A run's configuration is one flat :class:`TrainConfig` (plus ``env``, a mapping of warehouse
+options); every field carries its one-line doc (``agvmarl train --help`` lists them all). It
+is resolved, later sources winning, from::
+
+    defaults (SPEC §8)  <-  algorithm preset (--algo)  <-  run preset (--preset)  <-  --set
+
+Presets are YAML data in ``agvmarl/presets/``: an *algorithm* preset holds the keys that make
+an algorithm (``mixer``, ``w_global``, ``w_local``); a *run* preset (``quick``, ``paper``)
+holds budgets and hyperparameters. They are read once into the registries :data:`ALGOS` and
+:data:`RUN_PRESETS`. The same keys work in ``--set key=value``, in the ``config`` mapping of
+:func:`agvmarl.learn.api.train` and in a run's ``config.yaml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from dataclasses import dataclass
+from importlib import resources
+from typing import Any
+
+import yaml
+
+from agvmarl.config import from_mapping, merge, nest, opt
+from agvmarl.errors import ConfigError
+from agvmarl.rundir import MAX_RUN_SEED
+
+# Keys an algorithm preset may set; everything else belongs to run presets or --set.
+ALGO_KEYS = frozenset({"mixer", "w_global", "w_local"})
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a learner run depends on. Defaults follow SPEC §8 where it fixes them.
+
+    Budgets are counted in *training steps* (one gradient update each, SPEC §8) and in
+    environment steps (one step of one warehouse).
+    """
+
+    # --- what is trained where
+    algo: str = opt("qmix-local", "algorithm preset (--algo); labels the run")
+    layout: str = opt("small", "built-in layout name or layout file (--layout)")
+    seed: int = opt(0, "run seed (networks, exploration, episodes): 0 … 2**31-1")
+    device: str = opt("cpu", "torch device of networks and batches: cpu, cuda, cuda:N, mps")
+    # One is the default: these networks are small, and on a busy machine two spin-waiting
+    # threads were up to 10x slower than one.
+    threads: int = opt(1, "torch intra-op threads; 0: min(2, CPUs)")
+    env: dict[str, Any] = opt({}, "warehouse options (WarehouseConfig), --set env.KEY=VALUE")
+
+    # --- algorithm (SPEC §8 table)
+    mixer: str = opt("qmix", "forms Q_tot from the agents' Q (agvmarl.learn.mixers.MIXERS)")
+    w_global: float = opt(1.0, "weight of the global TD loss of Q_tot on the team reward")
+    w_local: float = opt(1.0, "weight of the sum of the agents' local TD losses (own rewards)")
+    gamma: float = opt(0.99, "discount factor")
+    double_q: bool = opt(True, "the online network picks the next action, the target values it")
+
+    # --- networks
+    obs_channels: list[int] = opt([16], "conv layers of the observation encoder, 3x3")
+    obs_stride: int = opt(2, "stride of the observation convolutions")
+    obs_hidden: int = opt(64, "width of the MLP after the observation encoder")
+    rnn_hidden: int = opt(64, "width of the GRU")
+    head_hidden: int = opt(64, "width of the MLP after the GRU")
+    agent_id: bool = opt(False, "append a one-hot agent id to the encoded observation")
+    state_channels: list[int] = opt([8, 16], "conv layers of the state encoder, 3x3, stride 2")
+    state_embed: int = opt(64, "state encoding fed to the hypernetworks")
+    mixing_embed: int = opt(32, "width of the QMIX mixing layer")
+    hypernet_hidden: int = opt(64, "hidden layer of the hypernetworks (0: linear hypernets)")
+
+    # --- optimisation
+    lr: float = opt(5e-4, "Adam learning rate")
+    adam_eps: float = opt(1e-5, "Adam epsilon")
+    grad_clip: float = opt(10.0, "max global gradient norm; 0 disables clipping")
+    batch_size: int = opt(32, "sequences per training step")
+    chunk_len: int = opt(50, "trained transitions per sequence; 0: whole episodes")
+    burn_in: int = opt(20, "steps run before each chunk to rebuild the GRU state (no gradient)")
+    target_update_interval: int = opt(200, "training steps between target copies (target_tau 1)")
+    target_tau: float = opt(1.0, "1: copy; < 1: Polyak step of this size at every training step")
+
+    # --- acting and replay
+    num_envs: int = opt(16, "environments collected in one batch")
+    rollout_steps: int = opt(4, "batched env steps collected before each training step")
+    epsilon_start: float = opt(1.0, "ε of ε-greedy exploration at the start")
+    epsilon_end: float = opt(0.05, "ε after the linear decay")
+    epsilon_anneal_steps: int = opt(50_000, "env steps of the linear decay")
+    buffer_size: int = opt(5000, "episodes kept in the replay buffer")
+    learning_starts: int = opt(16, "complete episodes in the buffer before training starts")
+    replay_compression: int = opt(6, "zlib level of stored blocks; 0: store uncompressed")
+    replay_block: int = opt(50, "steps per stored block")
+    prefetch: bool = opt(True, "sample the next batch in a thread while this one trains")
+    replay_float_bits: int = opt(7, "float16 mantissa bits kept for non-palette floats (<= 10)")
+
+    # --- schedule
+    total_steps: int = opt(2000, "training steps")
+    eval_every: int = opt(10, "training steps between evaluations (SPEC §8)")
+    eval_episodes: int = opt(5, "greedy episodes per evaluation (SPEC §8)")
+    # Snapshots of the agent network taken at eval_batch successive evaluation points run in
+    # one batched simulation: same results, ~4x less simulator time than one small batch per
+    # evaluation.
+    eval_batch: int = opt(8, "evaluations simulated together")
+    log_every: int = opt(10, "training steps between TensorBoard loss scalars")
+    checkpoint_every: int = opt(500, "training steps between checkpoints (and at the end)")
+
+    def validate(self) -> None:
+        positive = (
+            "obs_hidden",
+            "rnn_hidden",
+            "head_hidden",
+            "state_embed",
+            "mixing_embed",
+            "batch_size",
+            "target_update_interval",
+            "obs_stride",
+            "num_envs",
+            "rollout_steps",
+            "buffer_size",
+            "replay_block",
+            "total_steps",
+            "eval_every",
+            "eval_episodes",
+            "eval_batch",
+            "log_every",
+            "checkpoint_every",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if value < 1:
+                raise ConfigError(f"{name} must be >= 1, got {value}")
+        for name in (
+            "chunk_len",
+            "burn_in",
+            "hypernet_hidden",
+            "epsilon_anneal_steps",
+            "threads",
+            "learning_starts",
+        ):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        # Imported here, not at the top: the registry holds torch modules, and this module is
+        # imported where torch is not wanted (``agvmarl --help`` builds every parser).
+        from agvmarl.learn.mixers import MIXERS, no_mixer
+
+        if self.mixer not in MIXERS:
+            raise ConfigError(f"mixer must be one of {', '.join(MIXERS)}; got {self.mixer!r}")
+        if self.w_global < 0 or self.w_local < 0 or self.w_global + self.w_local <= 0:
+            raise ConfigError(
+                f"w_global and w_local must be >= 0 and not both 0; got "
+                f"{self.w_global}, {self.w_local}"
+            )
+        if MIXERS[self.mixer] is no_mixer and self.w_global > 0:
+            raise ConfigError(f"mixer={self.mixer} has no Q_tot: set w_global=0 (that is IQL)")
+        self._check_algo_names_the_mixer()
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ConfigError(f"gamma must be in [0, 1], got {self.gamma}")
+        if self.lr <= 0:
+            raise ConfigError(f"lr must be > 0, got {self.lr}")
+        if self.adam_eps <= 0:
+            raise ConfigError(f"adam_eps must be > 0, got {self.adam_eps}")
+        if self.grad_clip < 0:
+            raise ConfigError(f"grad_clip must be >= 0, got {self.grad_clip}")
+        if not 0.0 < self.target_tau <= 1.0:
+            raise ConfigError(f"target_tau must be in (0, 1], got {self.target_tau}")
+        for name in ("epsilon_start", "epsilon_end"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0 <= self.replay_compression <= 9:
+            raise ConfigError(
+                f"replay_compression must be a zlib level 0..9, got {self.replay_compression}"
+            )
+        if not 1 <= self.replay_float_bits <= 10:
+            raise ConfigError(f"replay_float_bits must be in 1..10, got {self.replay_float_bits}")
+        for name in ("obs_channels", "state_channels"):
+            if any(c < 1 for c in getattr(self, name)):
+                raise ConfigError(
+                    f"{name} must be positive channel counts, got {getattr(self, name)}"
+                )
+        check_device(self.device)
+        if not 0 <= self.seed <= MAX_RUN_SEED:
+            raise ConfigError(f"seed must be in 0 … 2**31-1, got {self.seed}")
+        if self.learning_starts > self.buffer_size:  # else the buffer never holds enough
+            raise ConfigError(
+                f"learning_starts ({self.learning_starts}) must be <= buffer_size "
+                f"({self.buffer_size}): training waits for more episodes than the buffer keeps"
+            )
+        if not isinstance(self.env, dict):
+            raise ConfigError(f"env must be a mapping of warehouse options, got {self.env!r}")
+
+    def _check_algo_names_the_mixer(self) -> None:
+        """``algo`` must be an algorithm preset, and its mixer the one this config trains:
+        runs are labelled by ``algo``, so ``--algo iql --set mixer=qmix`` would plot a QMIX
+        run as IQL. The loss weights may differ from the preset's (ablations)."""
+        preset = algo_preset(self.algo)
+        if self.mixer != preset.get("mixer", self.mixer):
+            fits = [a for a, keys in ALGOS.items() if keys.get("mixer") == self.mixer]
+            raise ConfigError(
+                f"algo {self.algo} trains mixer={preset['mixer']}; mixer={self.mixer} is "
+                f"another algorithm: use --algo {' or '.join(fits)} (set w_global/w_local "
+                "there)"
+            )
+
+    def torch_threads(self) -> int:
+        return self.threads or max(1, min(2, os.cpu_count() or 1))
+
+
+def check_device(device: str) -> str:
+    """``device`` if torch could mean it (cpu, cuda, mps, each with an optional :N)."""
+    if not isinstance(device, str) or not re.fullmatch(r"(cpu|mps|cuda)(:\d+)?", device):
+        raise ConfigError(f"device must be cpu, cuda, cuda:N or mps (:N allowed); got {device!r}")
+    return device
+
+
+KNOWN_KEYS = tuple(f.name for f in dataclasses.fields(TrainConfig))
+
+
+def _read_presets() -> tuple[dict[str, dict[str, Any]], dict[str, dict[str, Any]]]:
+    """``(algorithm presets, run presets)`` of ``agvmarl/presets``: name -> its keys."""
+    algos: dict[str, dict[str, Any]] = {}
+    runs: dict[str, dict[str, Any]] = {}
+    for entry in sorted((resources.files("agvmarl") / "presets").iterdir(), key=lambda p: p.name):
+        if not entry.name.endswith(".yaml"):
+            continue
+        name = entry.name[: -len(".yaml")]
+        data = yaml.safe_load(entry.read_text()) or {}
+        if not isinstance(data, dict):
+            raise ConfigError(f"preset {name!r} is not a mapping")
+        (algos if set(data) <= ALGO_KEYS else runs)[name] = data
+    return algos, runs
+
+
+# The registries of presets, read once from the YAML files: algorithm name (``--algo``, the
+# ``algo`` key) -> the keys it sets, and run preset name (``--preset``) -> its keys. Every
+# list of algorithms (validation, ``agvmarl train --help``, sweeps) is read from ALGOS; an
+# algorithm is added as a YAML file (or, in a session, an entry here).
+ALGOS, RUN_PRESETS = _read_presets()
+
+
+def preset_names() -> tuple[list[str], list[str]]:
+    """``(algorithm presets, run presets)``: the names of :data:`ALGOS` and RUN_PRESETS."""
+    return list(ALGOS), list(RUN_PRESETS)
+
+
+def algo_preset(name: str) -> dict[str, Any]:
+    """The keys of algorithm preset ``name`` (ConfigError naming the known ones if unknown)."""
+    if name not in ALGOS:
+        raise ConfigError(f"unknown algo {name!r}; known algos: {', '.join(ALGOS)}")
+    return dict(ALGOS[name])  # a copy: callers merge into it
+
+
+def run_preset(name: str) -> dict[str, Any]:
+    """The keys of run preset ``name`` (``quick``, ``paper``, …)."""
+    if name not in RUN_PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; known presets: {', '.join(RUN_PRESETS)}")
+    return dict(RUN_PRESETS[name])
+
+
+def resolve_config(
+    algo: str | None = None,
+    preset: str | None = None,
+    overrides: dict[str, Any] | None = None,
+    base: dict[str, Any] | None = None,
+) -> TrainConfig:
+    """Resolve defaults <- algo preset <- run preset <- ``overrides``, or, for a resumed
+    run, its resolved ``base`` <- run preset <- ``overrides`` (the algo preset is already in
+    ``base`` and must not undo a ``--set`` the run was started with).
+
+    ``overrides`` may be nested (``{"env": {"pick_steps": 5}}``) or dotted
+    (``{"env.pick_steps": 5}``); it may also name ``algo`` and ``preset`` itself.
+    Unknown keys and bad values raise :class:`ConfigError` naming them.
+    """
+    overrides = dict(overrides or {})
+    if any("." in k for k in overrides):
+        overrides = merge(
+            {k: v for k, v in overrides.items() if "." not in k},
+            nest((k, v) for k, v in overrides.items() if "." in k),
+        )
+    preset = overrides.pop("preset", preset)
+    algo = overrides.pop("algo", algo) or (base or {}).get("algo") or TrainConfig.algo
+    if not isinstance(algo, str):
+        raise ConfigError(f"algo must be a preset name, got {algo!r}")
+    data: dict[str, Any] = dict(base) if base is not None else algo_preset(algo)
+    if preset is not None:
+        data = merge(data, run_preset(str(preset)))
+    data = merge(data, overrides)
+    data["algo"] = algo
+    return from_mapping(TrainConfig, data)

@@ -1,0 +1,166 @@
+"""The shared agent network: observation -> encoder -> MLP -> GRU -> MLP -> Q per action.
+
+Image-shaped observations ``(C, H, W)`` (or ``(H, W)``) go through a small CNN, flat vectors
+``(D,)`` through a linear layer, so the same network serves our warehouse and any PettingZoo
+environment. All AGVs share the weights; ``agent_id=True`` appends a one-hot agent id.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from agvmarl.errors import ConfigError
+
+
+def image_shape(shape: Sequence[int]) -> tuple[int, int, int] | None:
+    """``(C, H, W)`` for image-shaped inputs (2-D gets one channel), ``None`` for vectors."""
+    shape = tuple(int(s) for s in shape)
+    if len(shape) == 3:
+        return shape  # type: ignore[return-value]
+    if len(shape) == 2:
+        return (1, *shape)
+    return None
+
+
+class Encoder(nn.Module):
+    """Maps an observation (or state) to a feature vector.
+
+    Images: 3x3 convolutions (``stride`` each) with ReLU, then a linear layer with ReLU.
+    Vectors: one linear layer with ReLU. Input ``(M, *shape)`` float32 -> ``(M, out_dim)``.
+    """
+
+    def __init__(
+        self, shape: Sequence[int], channels: Sequence[int], out_dim: int, stride: int = 1
+    ) -> None:
+        super().__init__()
+        self.shape = tuple(int(s) for s in shape)
+        img = image_shape(self.shape)
+        self.image: tuple[int, int, int] | None
+        layers: list[nn.Module] = []
+        if img is not None:
+            c, h, w = img
+            for out in channels:
+                if min(h, w) < 3:
+                    break  # too small for another 3x3 convolution
+                layers += [nn.Conv2d(c, out, 3, stride=stride), nn.ReLU(inplace=True)]
+                c, h, w = out, (h - 3) // stride + 1, (w - 3) // stride + 1
+            layers.append(nn.Flatten())
+            flat = c * h * w
+            self.image = img
+        else:
+            flat = 1
+            for s in self.shape:
+                flat *= s
+            layers.append(nn.Flatten())
+            self.image = None
+        layers += [nn.Linear(flat, out_dim), nn.ReLU(inplace=True)]
+        self.net = nn.Sequential(*layers)
+        self.out_dim = out_dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.image is not None:
+            x = x.reshape(-1, *self.image)
+        return self.net(x)
+
+
+class AgentNetwork(nn.Module):
+    """Shared recurrent Q-network of all agents.
+
+    Args:
+        obs_shape: one agent's observation shape.
+        n_agents, n_actions: N and A.
+        channels: conv channels of the observation CNN (ignored for vectors); ``stride``
+            of its 3x3 convolutions.
+        obs_hidden, rnn_hidden, head_hidden: widths of the MLP, GRU and head.
+        agent_id: append a one-hot agent id after the encoder.
+    """
+
+    def __init__(
+        self,
+        obs_shape: Sequence[int],
+        n_agents: int,
+        n_actions: int,
+        channels: Sequence[int] = (16,),
+        obs_hidden: int = 64,
+        rnn_hidden: int = 64,
+        head_hidden: int = 64,
+        agent_id: bool = False,
+        stride: int = 2,
+    ) -> None:
+        super().__init__()
+        self.obs_shape = tuple(int(s) for s in obs_shape)
+        self.n_agents, self.n_actions = n_agents, n_actions
+        self.rnn_hidden = rnn_hidden
+        self.encoder = Encoder(self.obs_shape, channels, obs_hidden, stride=stride)
+        self.agent_id = agent_id
+        gru_in = obs_hidden + (n_agents if agent_id else 0)
+        self.gru = nn.GRU(gru_in, rnn_hidden, batch_first=True)
+        self.head = nn.Sequential(
+            nn.Linear(rnn_hidden, head_hidden), nn.ReLU(), nn.Linear(head_hidden, n_actions)
+        )
+
+    def init_hidden(
+        self, batch: int, device: torch.device | str | None = None, n_agents: int | None = None
+    ) -> torch.Tensor:
+        """Zero GRU state ``(batch, N, rnn_hidden)``: the state at an episode's start.
+
+        ``n_agents`` (default: the N it was built for) lets the shared network drive another
+        number of agents, e.g. on a new layout; not with ``agent_id``, whose one-hot is N wide.
+        """
+        n = self.n_agents if n_agents is None else int(n_agents)
+        if n != self.n_agents and self.agent_id:
+            raise ConfigError(
+                f"this agent network was trained with agent_id on {self.n_agents} agents: "
+                f"it cannot control {n} (train with agent_id=false to transfer across layouts)"
+            )
+        return torch.zeros(batch, n, self.rnn_hidden, device=device)
+
+    def _features(self, obs: torch.Tensor) -> torch.Tensor:
+        """``(..., N, *obs_shape)`` -> ``(..., N, gru_in)``."""
+        lead = obs.shape[: obs.dim() - len(self.obs_shape)]
+        x = self.encoder(obs.reshape(-1, *self.obs_shape)).reshape(*lead, -1)
+        if self.agent_id:
+            eye = torch.eye(self.n_agents, device=x.device, dtype=x.dtype)
+            x = torch.cat([x, eye.expand(*lead[:-1], -1, -1)], dim=-1)
+        return x
+
+    def forward(self, obs: torch.Tensor, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step. ``obs (B, N, *obs_shape)``, ``hidden (B, N, H)`` -> ``q (B, N, A)``, h'."""
+        B, N = obs.shape[:2]
+        x = self._features(obs).reshape(B * N, 1, -1)
+        out, _ = self.gru(x, hidden.reshape(1, B * N, -1))
+        h = out[:, 0]
+        return self.head(h).reshape(B, N, -1), h.reshape(B, N, -1)
+
+    def unroll(
+        self, obs: torch.Tensor, hidden: torch.Tensor, resets: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """A sequence. ``obs (B, T, N, *obs_shape)``, ``hidden (B, N, H)``.
+
+        ``resets (B, T)`` bool: zero the GRU state *before* step t (an episode starts there),
+        so the output at an episode's first step never depends on what came before.
+        Returns ``q (B, T, N, A)`` and the final hidden state ``(B, N, H)``.
+        """
+        B, T, N = obs.shape[:3]
+        # Encoder and head run on all steps at once; the GRU runs fused over each stretch
+        # of steps without a reset (usually the whole sequence).
+        x = self._features(obs).reshape(B, T, N, -1).transpose(1, 2).reshape(B * N, T, -1)
+        cuts = [0, T]
+        keep = None
+        if resets is not None:
+            cols = torch.nonzero(resets.any(dim=0)).flatten().tolist()
+            cuts = sorted({0, T, *cols})
+            keep = (~resets).to(x.dtype).repeat_interleave(N, dim=0)  # (B*N, T)
+        h = hidden.reshape(1, B * N, -1)
+        outs = []
+        for lo, hi in zip(cuts[:-1], cuts[1:], strict=True):
+            if keep is not None:
+                h = h * keep[None, :, lo, None]
+            out, h = self.gru(x[:, lo:hi], h)
+            outs.append(out)
+        hs = torch.cat(outs, dim=1) if len(outs) > 1 else outs[0]  # (B*N, T, H)
+        hs = hs.reshape(B, N, T, -1).transpose(1, 2)
+        return self.head(hs), h.reshape(B, N, -1)

@@ -1,0 +1,556 @@
+"""The training loop and the run directory it writes.
+
+One iteration: collect ``rollout_steps`` batched ε-greedy steps in ``num_envs``
+environments, store finished episodes, then (once ``learning_starts`` episodes are stored)
+one training step on ``batch_size`` sampled chunks. Every ``eval_every`` training steps
+``eval_episodes`` greedy episodes are run (and once before training, as step 0).
+
+The run directory (:mod:`agvmarl.rundir`): ``config.yaml`` (the resolved TrainConfig),
+``metrics.csv`` (one row per evaluation: the means of its episodes), ``status.json``
+(state, counters, timings), ``tb/`` (TensorBoard scalars) and ``checkpoints/`` (``model.pt``,
+the networks; ``last.pt``, everything, for ``--resume``).
+
+Ctrl-C (SIGINT) finishes the current training step, saves ``last.pt`` and marks the run
+interrupted; resuming continues exactly where it stopped (same results as a run that was
+never interrupted, for environments that can be pickled, like ours).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import signal
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from agvmarl import rundir
+from agvmarl.config import from_mapping, to_mapping
+from agvmarl.errors import CheckpointError, ConfigError
+from agvmarl.learn import checkpoint as ckpt
+from agvmarl.learn.buffer import Chunks, EpisodeBuffer
+from agvmarl.learn.config import TrainConfig
+from agvmarl.learn.envs import EnvSpec
+from agvmarl.learn.learner import Learner
+from agvmarl.learn.policy import EVAL_MAX_STEPS, LearnedPolicy
+from agvmarl.learn.rollout import Collector
+from agvmarl.provenance import software_versions
+from agvmarl.sim.episodes import EvalResult, evaluate
+
+
+def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
+    """Linear decay from ``epsilon_start`` to ``epsilon_end`` over ``epsilon_anneal_steps``."""
+    if cfg.epsilon_anneal_steps <= 0:
+        return cfg.epsilon_end
+    frac = min(1.0, env_steps / cfg.epsilon_anneal_steps)
+    return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
+
+
+@dataclass
+class Timers:
+    """Seconds spent per part of the run (sim = inside the environment)."""
+
+    sim: float = 0.0
+    act: float = 0.0
+    sample: float = 0.0
+    update: float = 0.0
+    eval: float = 0.0
+    eval_sim: float = 0.0
+    eval_sim_cpu: float = 0.0
+    eval_cpu: float = 0.0
+    update_cpu: float = 0.0  # CPU seconds of the main thread (= wall on an idle machine)
+    main_cpu: float = 0.0
+    store: float = 0.0
+    checkpoint: float = 0.0
+
+
+class StopRequest:
+    """SIGINT or SIGTERM -> finish the step, checkpoint, stop. A second one stops at once.
+
+    SIGTERM is what ``kill``, cluster schedulers and preemption send before SIGKILL, so a
+    run stopped that way keeps its progress too.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+
+
+class Trainer:
+    """Trains one run into ``out``.
+
+    Args:
+        cfg: the resolved config.
+        env: how to build the environment batches.
+        out: the run directory (created; must be empty/new unless ``resume``).
+        resume: continue from ``out/checkpoints/last.pt``.
+        progress: show a rich progress bar.
+    """
+
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        env: EnvSpec,
+        out: str | Path,
+        resume: bool = False,
+        progress: bool = True,
+    ) -> None:
+        self.cfg, self.spec, self.out = cfg, env, Path(out)
+        self.progress = progress
+        self.device = ckpt.resolve_device(cfg.device)
+        self.files = rundir.files(self.out)
+        if resume:
+            if not self.files.last.is_file():
+                raise CheckpointError(f"{self.files.last}: no checkpoint to resume")
+        elif self.files.config.exists():
+            raise ConfigError(f"{self.out} already holds a run; use --resume or another --out")
+        torch.set_num_threads(cfg.torch_threads())
+        torch.manual_seed(cfg.seed)
+        self.env = env.make(cfg.num_envs)
+        self._eval_envs: dict[int, Any] = {}  # batch size -> env batch
+        self.pending: list[dict[str, Any]] = []  # evaluation snapshots not yet run
+        self._columns: list[str] | None = None  # of metrics.csv, from its first row
+        e = self.env
+        self.shapes = {
+            "obs_shape": list(e.obs_shape),
+            "state_shape": list(e.state_shape),
+            "n_agents": e.n_agents,
+            "n_actions": e.n_actions,
+        }
+        self.learner = Learner(
+            cfg, tuple(e.obs_shape), tuple(e.state_shape), e.n_agents, e.n_actions, self.device
+        )
+        self.buffer = EpisodeBuffer(
+            cfg.buffer_size,
+            e.n_agents,
+            e.n_actions,
+            e.obs_shape,
+            e.state_shape,
+            block=cfg.replay_block,
+            compression=cfg.replay_compression,
+            float_bits=cfg.replay_float_bits,
+        )
+        self.sample_rng = np.random.default_rng([cfg.seed, 1])
+        self.collector = Collector(
+            self.env,
+            self.learner.agent,
+            self.device,
+            cfg.seed,
+            np.random.default_rng([cfg.seed, 2]),
+        )
+        self.step = 0
+        self.evals = 0
+        self.wall_offset = 0.0
+        self.cpu_offset = 0.0
+        self.timers = Timers()
+        self._main_cpu_start = time.thread_time()  # reset when training starts (run())
+        self.last_eval: dict[str, float] = {}
+        self.last_stats: dict[str, float] = {}
+        self.exact_resume = True
+        self._pool: ThreadPoolExecutor | None = None
+        self._future: Future[Chunks] | None = None
+        self._ready: Chunks | None = None  # a prefetched batch not yet trained on
+        if resume:
+            self._load()
+
+    # ------------------------------------------------------------------ paths and files
+    @property
+    def chunk_len(self) -> int:
+        if self.cfg.chunk_len:
+            return self.cfg.chunk_len
+        return int(getattr(getattr(self.env, "config", None), "max_steps", 0) or 500)
+
+    def wall_time(self) -> float:
+        return self.wall_offset + (time.perf_counter() - self._t_start)
+
+    def _write_status(self, state: str) -> None:
+        wall = self.wall_time()
+        t = self.timers
+        sim = self.collector.sim_time + t.eval_sim
+        sim_cpu = self.collector.sim_cpu + t.eval_sim_cpu
+        main_cpu = t.main_cpu + time.thread_time() - self._main_cpu_start
+        status = {
+            "state": state,
+            "algo": self.cfg.algo,
+            "env": self.spec.name,
+            "warehouse": self.spec.warehouse,
+            "training_step": self.step,
+            "total_steps": self.cfg.total_steps,
+            "env_steps": self.collector.env_steps,
+            "episodes_stored": len(self.buffer),
+            "wall_time_s": round(wall, 3),
+            # CPU seconds of this process (all threads): on a shared machine the honest
+            # measure of the work, as wall time also counts other people's processes.
+            "cpu_time_s": round(self.cpu_offset + time.process_time() - self._cpu_start, 3),
+            "seconds_per_training_step": round(t.update / max(self.step, 1), 5),
+            "env_steps_per_s": round(self.collector.env_steps / max(wall, 1e-9), 1),
+            "sim_fraction": round(sim / max(wall, 1e-9), 4),
+            "timings_s": {
+                "sim_rollout": round(self.collector.sim_time, 3),
+                "sim_eval": round(t.eval_sim, 3),
+                "act": round(self.collector.act_time, 3),
+                "sample": round(t.sample, 3),
+                "update": round(t.update, 3),
+                "eval_total": round(t.eval, 3),
+                "store": round(t.store, 3),
+                "checkpoint": round(t.checkpoint, 3),
+            },
+            # The main thread's CPU seconds: what the loop costs on an otherwise idle machine
+            # (prefetch runs on a second core), immune to other processes' load.
+            "main_thread_cpu_s": {
+                "total": round(main_cpu, 3),
+                "update_per_training_step": round(t.update_cpu / max(self.step, 1), 5),
+                "sim": round(sim_cpu, 3),
+                "sim_fraction": round(sim_cpu / max(main_cpu, 1e-9), 4),
+                "eval": round(t.eval_cpu, 3),
+            },
+            "replay_bytes": self.buffer.nbytes,
+            "replay_bytes_per_episode": round(self.buffer.nbytes / max(len(self.buffer), 1)),
+            "exact_resume": self.exact_resume,
+            "last_eval": self.last_eval,
+            "software": software_versions(),  # of the process that wrote this file last
+        }
+        rundir.write_status(self.out, status)
+
+    def _append_metrics(self, row: dict[str, float]) -> None:
+        if self._columns is None:
+            self._columns = list(row)
+        # Rounded: the means of a few noisy episodes carry no more digits.
+        rundir.append_metrics(self.out, self._columns, [row], digits=6)
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_checkpoint(self) -> None:
+        self.flush_evals()  # checkpoints never hold pending evaluations
+        self._join_prefetch()  # ... but may hold the batch of the next training step
+        now = time.thread_time()
+        self.timers.main_cpu += now - self._main_cpu_start
+        self._main_cpu_start = now
+        t0 = time.perf_counter()
+        cfg_map = to_mapping(self.cfg)
+        ckpt.save(
+            {
+                "config": cfg_map,
+                "shapes": self.shapes,
+                "env": self.spec.name,
+                "warehouse": self.spec.warehouse,
+                "training_step": self.step,
+                "agent": self.learner.agent.state_dict(),
+                "mixer": (
+                    self.learner.mixer.state_dict() if self.learner.mixer is not None else None
+                ),
+            },
+            self.files.model,
+        )
+        ckpt.save(
+            {
+                "config": cfg_map,
+                "shapes": self.shapes,
+                "step": self.step,
+                "evals": self.evals,
+                "wall_time": self.wall_time(),
+                "cpu_time": self.cpu_offset + time.process_time() - self._cpu_start,
+                "timers": to_mapping(self.timers),
+                "learner": self.learner.state_dict(),
+                "buffer": self.buffer.state_dict(),
+                "collector": self.collector.state_dict(),
+                "sample_rng": self.sample_rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state(),
+                "columns": self._columns,
+                "last_eval": self.last_eval,
+                "prefetched": dataclasses.asdict(self._ready) if self._ready else None,
+            },
+            self.files.last,
+        )
+        self.timers.checkpoint += time.perf_counter() - t0
+
+    def _load(self) -> None:
+        path = self.files.last
+        d = ckpt.load(path, self.device, weights_only=False)
+        if d.get("shapes") != self.shapes:
+            raise CheckpointError(
+                f"{path}: environment sizes {d.get('shapes')} differ from {self.shapes}"
+            )
+        try:
+            self.learner.load_state_dict(d["learner"])
+            self.buffer.load_state_dict(d["buffer"])
+            self.exact_resume = self.collector.load_state_dict(d["collector"])
+        except CheckpointError:
+            raise
+        except Exception as exc:
+            raise CheckpointError(
+                f"{path}: does not match the configuration "
+                f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]})"
+            ) from None
+        self.env = self.collector.env
+        self.sample_rng.bit_generator.state = d["sample_rng"]
+        torch.set_rng_state(d["torch_rng"].cpu())  # map_location may have moved it
+        self.step, self.evals = int(d["step"]), int(d["evals"])
+        self.wall_offset = float(d["wall_time"])
+        self.cpu_offset = float(d.get("cpu_time", 0.0))
+        self.timers = from_mapping(Timers, d["timers"])
+        self.last_eval = dict(d.get("last_eval") or {})
+        if d.get("prefetched") is not None:
+            self._ready = Chunks(**d["prefetched"])
+        if d.get("columns"):
+            self._columns = list(d["columns"])
+        rundir.truncate_metrics(self.out, self.step)  # rows after the checkpoint: recomputed
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self) -> None:
+        """Snapshot the agent network now; snapshots are evaluated ``eval_batch`` at a time
+        (:meth:`flush_evals`), each on its own seeds, so batching never changes a result."""
+        snap = copy.deepcopy(self.learner.agent).eval().requires_grad_(False)
+        self.pending.append(
+            {
+                "agent": snap,
+                "index": self.evals,
+                "training_step": self.step,
+                "env_steps": self.collector.env_steps,
+                "wall_time_s": round(self.wall_time(), 3),
+            }
+        )
+        self.evals += 1
+        if len(self.pending) >= self.cfg.eval_batch:
+            self.flush_evals()
+
+    def _eval_env(self, num_envs: int) -> Any:
+        """The evaluation batch of ``num_envs`` environments (built once per size)."""
+        if num_envs not in self._eval_envs:
+            self._eval_envs[num_envs] = self.spec.make(num_envs)
+        return self._eval_envs[num_envs]
+
+    def flush_evals(self) -> None:
+        """Run the pending evaluations in one batched simulation; write their rows."""
+        if not self.pending:
+            return
+        cfg, E = self.cfg, self.cfg.eval_episodes
+        t0, c0 = time.perf_counter(), time.thread_time()
+        K = len(self.pending)
+        seeds = [s for p in self.pending for s in rundir.eval_seeds(cfg.seed, p["index"] * E, E)]
+        policy = LearnedPolicy([p["agent"] for p in self.pending], cfg.algo, self.device)
+        result = evaluate(policy, self._eval_env, K * E, seeds, max_steps=EVAL_MAX_STEPS)
+        wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
+        self.timers.eval_sim += wall - policy.net_time  # the rest is the simulation's
+        self.timers.eval_sim_cpu += cpu - policy.net_cpu
+        self.timers.eval_cpu += cpu
+        self.timers.eval += wall
+        for k, p in enumerate(self.pending):
+            means = EvalResult(result.episodes[k * E : (k + 1) * E]).mean
+            row = {key: p[key] for key in rundir.BOOKKEEPING_COLUMNS}
+            self._append_metrics({**row, **means})
+            self.last_eval = means
+            if self.writer is not None:
+                for key, v in means.items():
+                    if math.isfinite(v):
+                        self.writer.add_scalar(f"eval/{key}", v, p["training_step"])
+        self.pending = []
+
+    # ------------------------------------------------------------------ sampling
+    def _sample(self) -> Chunks:
+        cfg = self.cfg
+        return self.buffer.sample(cfg.batch_size, self.chunk_len, cfg.burn_in, self.sample_rng)
+
+    def _join_prefetch(self) -> None:
+        if self._future is not None:
+            self._ready = self._future.result()
+            self._future = None
+
+    def _next_batch(self) -> Chunks:
+        """The batch of this training step. With ``prefetch``, the next one is sampled in a
+        worker thread while this one trains (zlib and NumPy release the GIL); it is drawn
+        from the buffer as it is now, so results stay deterministic."""
+        self._join_prefetch()
+        batch, self._ready = self._ready, None
+        if batch is None:
+            batch = self._sample()
+        if self.cfg.prefetch:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sample")
+            self._future = self._pool.submit(self._sample)
+        return batch
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, stop_at: int | None = None) -> dict[str, Any]:
+        """Train to ``total_steps`` (or until Ctrl-C, or ``stop_at`` training steps, which
+        behaves like Ctrl-C there: tests use it). Returns the final status."""
+        cfg = self.cfg
+        self.out.mkdir(parents=True, exist_ok=True)
+        rundir.write_config(self.out, to_mapping(cfg))
+        self._t_start = time.perf_counter()
+        self._cpu_start = time.process_time()
+        self._main_cpu_start = time.thread_time()
+        self.writer = _tensorboard(self.files.tensorboard, purge_step=self.step or None)
+        state = "running"
+        self._write_status(state)
+        bar = _Bar(self.progress, cfg.total_steps, self.step)
+        try:
+            with StopRequest() as stop, bar:
+                # The step-0 evaluation is inside: a stop (or a crash) during it still
+                # leaves a checkpoint to resume from, like any later one.
+                if self.step == 0 and self.evals == 0:
+                    self.evaluate()
+                last_log = (time.perf_counter(), self.collector.env_steps, self.step)
+                while self.step < cfg.total_steps:
+                    if stop.requested or (stop_at is not None and self.step >= stop_at):
+                        state = "interrupted"
+                        break
+                    eps = epsilon_at(cfg, self.collector.env_steps)
+                    done = self.collector.collect(cfg.rollout_steps, eps)
+                    if done:
+                        t0 = time.perf_counter()
+                        self._join_prefetch()  # the sampler must not read while we add
+                        for episodes in done:
+                            self.buffer.add(episodes)
+                        self.timers.store += time.perf_counter() - t0
+                    if len(self.buffer) < max(cfg.learning_starts, 1):
+                        bar.update(
+                            self.step,
+                            "filling the replay buffer "
+                            f"({len(self.buffer)}/{cfg.learning_starts} episodes)",
+                        )
+                        continue
+                    t0 = time.perf_counter()
+                    batch = self._next_batch()
+                    t1, c1 = time.perf_counter(), time.thread_time()
+                    self.last_stats = self.learner.update(batch)
+                    t2 = time.perf_counter()
+                    self.timers.update_cpu += time.thread_time() - c1
+                    self.timers.sample += t1 - t0
+                    self.timers.update += t2 - t1
+                    self.step += 1
+                    if self.step % cfg.log_every == 0:
+                        last_log = self._log(eps, last_log)
+                    if self.step % cfg.eval_every == 0:
+                        self.evaluate()
+                        if not self.pending:  # a batch of evaluations was just written
+                            self._write_status("running")
+                    if self.step % cfg.checkpoint_every == 0 and self.step < cfg.total_steps:
+                        self.save_checkpoint()
+                        self._write_status("running")
+                    bar.update(self.step, self._bar_text(eps))
+                else:
+                    state = "finished"
+        finally:
+            if state == "running":  # an exception (or a second Ctrl-C): keep what we have
+                state = "interrupted"
+            self.save_checkpoint()
+            self._write_status(state)
+            if self.writer is not None:
+                self.writer.close()
+            if self._pool is not None:
+                self._pool.shutdown()
+                self._pool = None
+        return rundir.read_status(self.out)
+
+    def _log(self, eps: float, last: tuple[float, int, int]) -> tuple[float, int, int]:
+        now, env_steps = time.perf_counter(), self.collector.env_steps
+        if self.writer is None:
+            return now, env_steps, self.step
+        w, s = self.writer, self.step
+        for k, v in self.last_stats.items():
+            group = (
+                "loss"
+                if k.startswith("loss")
+                else "q"
+                if k.startswith(("q", "target"))
+                else "train"
+            )
+            w.add_scalar(f"{group}/{k}", v, s)
+        w.add_scalar("train/epsilon", eps, s)
+        dt = max(now - last[0], 1e-9)
+        w.add_scalar("throughput/env_steps_per_s", (env_steps - last[1]) / dt, s)
+        w.add_scalar("throughput/training_steps_per_s", (s - last[2]) / dt, s)
+        wall = max(self.wall_time(), 1e-9)
+        w.add_scalar(
+            "throughput/sim_fraction", (self.collector.sim_time + self.timers.eval_sim) / wall, s
+        )
+        w.add_scalar("replay/episodes", len(self.buffer), s)
+        w.add_scalar("replay/bytes_per_episode", self.buffer.nbytes / max(len(self.buffer), 1), s)
+        return now, env_steps, s
+
+    def _bar_text(self, eps: float) -> str:
+        e = self.last_eval
+        parts = [f"ε {eps:.2f}"]
+        for key, label in (
+            ("deliveries", "deliveries"),
+            ("episode_reward", "reward"),
+            ("avg_path_length", "path"),
+        ):
+            if key in e and math.isfinite(e[key]):
+                parts.append(f"{label} {e[key]:.2f}")
+        if "loss" in self.last_stats:
+            parts.append(f"loss {self.last_stats['loss']:.4f}")
+        return "  ".join(parts)
+
+
+def _tensorboard(path: Path, purge_step: int | None) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except Exception:  # tensorboard missing: train without scalars
+        return None
+    return SummaryWriter(str(path), purge_step=purge_step)
+
+
+class _Bar:
+    """A rich progress bar (steps, elapsed, ETA, latest metrics), or nothing."""
+
+    def __init__(self, enabled: bool, total: int, start: int) -> None:
+        self.enabled = enabled
+        if enabled:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self.progress = Progress(
+                TextColumn("[bold]train"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[info]}"),
+            )
+            self.task = self.progress.add_task("train", total=total, completed=start, info="")
+
+    def __enter__(self) -> _Bar:
+        if self.enabled:
+            self.progress.start()
+        return self
+
+    def update(self, step: int, info: str) -> None:
+        if self.enabled:
+            self.progress.update(self.task, completed=step, info=info)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.enabled:
+            self.progress.stop()

@@ -1,0 +1,105 @@
+"""Options of the warehouse simulator, with the defaults of SPEC §1–§7."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from agvmarl.config import from_mapping, nest, parse_override
+from agvmarl.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class WarehouseConfig:
+    """Everything that changes what the warehouse does (the layout is passed separately).
+
+    ``n_agents`` and ``station_capacity`` default to ``None``: the number of ``C`` cells and
+    ⌈AGVs / stations⌉ of the layout. With that capacity every AGV that lays a shelf down gets
+    a new task at once (slots ≥ AGVs), so nobody waits and ``idle`` only matters with a smaller
+    ``station_capacity`` (docs/simulator.md, "When AGVs wait at all").
+    """
+
+    n_agents: int | None = None
+    station_capacity: int | None = None
+    pick_steps: int = 3
+    max_steps: int = 500
+    agent_order: Literal["random", "fixed"] = "random"
+    idle: Literal["stay", "return"] = "stay"
+    distance: Literal["manhattan", "shortest"] = "manhattan"
+    state: Literal["visits", "rich"] = "visits"
+    state_size: int = 20
+    view_size: int = 9
+
+    def validate(self) -> None:
+        for key in (
+            "n_agents",
+            "station_capacity",
+            "pick_steps",
+            "max_steps",
+            "state_size",
+            "view_size",
+        ):
+            value = getattr(self, key)
+            if value is None and key in ("n_agents", "station_capacity"):
+                continue
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ConfigError(f"{key} must be an integer, got {value!r}")
+        if self.n_agents is not None and self.n_agents < 1:
+            raise ConfigError(f"n_agents must be >= 1, got {self.n_agents}")
+        if self.station_capacity is not None and self.station_capacity < 1:
+            raise ConfigError(f"station_capacity must be >= 1, got {self.station_capacity}")
+        if self.pick_steps < 0:
+            raise ConfigError(f"pick_steps must be >= 0, got {self.pick_steps}")
+        if self.max_steps < 1:
+            raise ConfigError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.state_size < 1:
+            raise ConfigError(f"state_size must be >= 1, got {self.state_size}")
+        if self.view_size < 1 or self.view_size % 2 == 0:
+            raise ConfigError(f"view_size must be a positive odd number, got {self.view_size}")
+        for key, value, allowed in (
+            ("agent_order", self.agent_order, ("random", "fixed")),
+            ("idle", self.idle, ("stay", "return")),
+            ("distance", self.distance, ("manhattan", "shortest")),
+            ("state", self.state, ("visits", "rich")),
+        ):
+            if value not in allowed:
+                raise ConfigError(f"{key} must be one of {', '.join(allowed)}; got {value!r}")
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+
+def as_warehouse_config(
+    config: WarehouseConfig | Mapping[str, Any] | None = None, **options: Any
+) -> WarehouseConfig:
+    """``config`` (a :class:`WarehouseConfig`, a mapping of its fields, or None for the
+    defaults) with keyword ``options`` on top; ConfigError naming a bad key or value."""
+    if isinstance(config, WarehouseConfig):
+        if not options:
+            return config
+        base: dict[str, Any] = {k: getattr(config, k) for k in config.__dataclass_fields__}
+    elif isinstance(config, Mapping):
+        base = dict(config)
+    elif config is None:
+        base = {}
+    else:
+        raise ConfigError(
+            f"config must be a WarehouseConfig or a mapping of its options, got "
+            f"{type(config).__name__}"
+        )
+    return from_mapping(WarehouseConfig, {**base, **options})
+
+
+def warehouse_config_from_overrides(texts: Iterable[str]) -> WarehouseConfig:
+    """A :class:`WarehouseConfig` from ``--set KEY=VALUE`` texts.
+
+    Keys may be written bare (``pick_steps=5``) or as the learners spell them
+    (``env.pick_steps=5``), so one ``--set`` works for ``simulate``, ``baseline`` and
+    ``train`` alike. Unknown keys and bad values raise :class:`ConfigError`.
+    """
+    pairs = []
+    for text in texts:
+        key, value = parse_override(text)
+        pairs.append((key[len("env.") :] if key.startswith("env.") else key, value))
+    return from_mapping(WarehouseConfig, nest(pairs))

@@ -1,0 +1,145 @@
+"""Policies over the batched warehouse and the one evaluation loop every layer uses.
+
+A policy maps the current state of a :class:`~agvmarl.sim.core.WarehouseBatch` to a joint
+action. Learned policies score actions from observations and let the environment pick under
+the sequential mask; planners read the ground truth and may also fix the commit order.
+
+:func:`evaluate` plays full episodes of a policy in one batch and returns an
+:class:`EvalResult`; ``agvmarl simulate``, ``baseline``, ``eval``, the learners' periodic
+evaluation, heat maps, replays and transfer tables all go through it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from agvmarl.config import check_count
+from agvmarl.errors import ConfigError
+from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.core import N_ACTIONS, SCALAR_METRICS, WarehouseBatch
+from agvmarl.sim.layout import Layout
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What evaluation, heat maps, replays and baselines need of a controller."""
+
+    name: str
+
+    def reset(self, env: WarehouseBatch) -> None:
+        """Called after ``env.reset()``, before the first ``act`` of an episode."""
+
+    def act(self, env: WarehouseBatch) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(actions (B, N) int, order (B, N) or None)`` for the current step."""
+
+
+class RandomPolicy:
+    """Uniformly random valid actions, drawn under the sequential mask."""
+
+    name = "random"
+
+    def __init__(self, seed: int = 0) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def reset(self, env: WarehouseBatch) -> None:
+        return None
+
+    def act(self, env: WarehouseBatch) -> tuple[np.ndarray, np.ndarray | None]:
+        scores = self._rng.random((env.num_envs, env.n_agents, N_ACTIONS))
+        actions, _ = env.choose(scores)
+        return actions, None
+
+
+@dataclass
+class EvalResult:
+    """Per-episode metrics of an evaluation, their means and the summed visit counts.
+
+    ``episodes``: one dict of metrics per episode (the SPEC §7 scalars for our warehouse,
+    what the environment reports otherwise); ``visits``: ``(rows, cols)`` visits summed over
+    the episodes (None for an environment without them); ``frames``: snapshots of episode 0
+    (if recorded).
+    """
+
+    episodes: list[dict[str, float]]
+    visits: np.ndarray | None = None
+    frames: list[dict[str, object]] = field(default_factory=list)
+
+    @property
+    def mean(self) -> dict[str, float]:
+        """The mean of every metric over the episodes, ignoring NaN (a metric an episode
+        leaves undefined, e.g. a path length without a finished leg, or one it does not
+        report); NaN when no episode defines it. Keys: the SPEC §7 metrics first, in their
+        order, then the others in the episodes' order."""
+        if not self.episodes:
+            return {}
+        first = self.episodes[0]
+        keys = [k for k in SCALAR_METRICS if k in first] + [
+            k for k in first if k not in SCALAR_METRICS
+        ]
+        out = {}
+        for k in keys:
+            values = np.array([e.get(k, np.nan) for e in self.episodes], dtype=np.float64)
+            out[k] = float(np.nanmean(values)) if np.isfinite(values).any() else float("nan")
+        return out
+
+
+def evaluate(
+    policy: Policy,
+    env: str | Layout | Callable[[int], Any],
+    episodes: int = 5,
+    seed: int | Sequence[int] = 0,
+    config: WarehouseConfig | Mapping[str, Any] | None = None,
+    record: bool = False,
+    max_steps: int | None = None,
+) -> EvalResult:
+    """Play ``episodes`` full episodes of ``policy`` as one batch, one per environment.
+
+    Args:
+        policy: a :class:`Policy` (``make_planner(name)``, a run's policy, ``RandomPolicy()``).
+        env: a layout (built-in name, file or :class:`Layout`): our warehouse, ``episodes``
+            environments with ``config``; or a factory ``num_envs -> batch`` of any
+            environment with the batched API (``num_envs``, ``reset(seed)``, ``step``,
+            ``episode_metrics``; ``snapshot`` to record), e.g. a learner's ``EnvSpec.make``.
+        seed: the first episode's seed (episode i plays ``seed + i``) or one seed per episode.
+        config: warehouse options (only with a layout).
+        record: keep a snapshot of environment 0 before the first and after every step.
+        max_steps: stop after this many steps even if episodes are still running (None: play
+            until every episode has ended, by termination or time limit).
+    """
+    if not (callable(getattr(policy, "reset", None)) and callable(getattr(policy, "act", None))):
+        raise ConfigError(
+            f"policy must have reset(env) and act(env) (a Policy: make_planner(name), "
+            f"load_policy(run), RandomPolicy()), got {type(policy).__name__}"
+        )
+    episodes = check_count(episodes, "episodes")
+    if isinstance(env, str | Layout):
+        batch = WarehouseBatch(env, num_envs=episodes, config=config)
+    elif config is not None:
+        raise ConfigError("evaluate: warehouse options (config) go with a layout, not a factory")
+    else:
+        batch = env(episodes)
+    batch.reset(seed=seed)
+    policy.reset(batch)
+    frames = [batch.snapshot(0)] if record else []
+    active = np.ones(batch.num_envs, dtype=bool)
+    steps = 0
+    while active.any() and (max_steps is None or steps < max_steps):
+        actions, order = policy.act(batch)
+        # The batched API's step takes the commit order only where a policy sets one.
+        result = batch.step(actions) if order is None else batch.step(actions, order=order)
+        steps += 1
+        if record:
+            frames.append(batch.snapshot(0))
+        active &= ~(np.asarray(result.terminated) | np.asarray(result.truncated))
+    metrics = batch.episode_metrics()
+    visits = metrics.pop("visits", None)
+    n = batch.num_envs
+    per_episode = [{k: float(v[i]) for k, v in metrics.items()} for i in range(n)]
+    return EvalResult(per_episode, None if visits is None else visits.sum(axis=0), frames)
+
+
+__all__ = ["EvalResult", "Policy", "RandomPolicy", "evaluate"]
