@@ -13,9 +13,10 @@ from typing import Any
 
 from agvmarl.cli import add_overrides_argument, seed_type
 from agvmarl.errors import AgvmarlError, ConfigError
+from agvmarl.experiments.runs import PAPER_LEARNERS
 from agvmarl.rundir import HELD_OUT_SEED, files
 
-DEFAULT_ALGOS = "qmix-local,qmix,vdn,iql"
+DEFAULT_ALGOS = ",".join(PAPER_LEARNERS)
 
 
 HELD_OUT_HELP = (
@@ -315,7 +316,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def paper_grid(quick: bool, planners: bool = True) -> tuple[list[str], list[str], list[int], str]:
     """``(algos, layouts, seeds, preset)`` of ``agvmarl reproduce`` (``--quick``: minutes)."""
-    from agvmarl.experiments.sweep import PAPER_LEARNERS, PAPER_PLANNERS
+    from agvmarl.experiments.sweep import PAPER_PLANNERS
 
     algos = list(PAPER_LEARNERS)
     if planners:
@@ -325,38 +326,18 @@ def paper_grid(quick: bool, planners: bool = True) -> tuple[list[str], list[str]
     return algos, ["small", "large"], [0, 1, 2, 3, 4], "paper"
 
 
-# Budget of ``reproduce --quick`` when the learners ship no ``quick`` preset.
-QUICK_OVERRIDES = ("total_steps=200", "eval_every=10")
-
-
-def sweep_presets() -> tuple[str, ...] | None:
-    from agvmarl.experiments.sweep import learner_presets
-
-    return learner_presets()
-
-
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from agvmarl.experiments import heatmap, replay, sources
     from agvmarl.experiments.report import write_report
     from agvmarl.experiments.sweep import algo_dirname
 
     algos, layouts, seeds, grid = paper_grid(args.quick, not args.no_planners)
-    preset: str | None = grid
+    preset = grid
     out = Path(args.out or ("results/quick" if args.quick else "results/paper"))
     print(
         f"reproduce: {', '.join(algos)} on {', '.join(layouts)}, seeds "
         f"{seeds[0]}-{seeds[-1]}, preset {preset} -> {out}"
     )
-    presets = sweep_presets()
-    if not args.synthetic and presets is not None and preset not in presets:
-        # The learners have no such run preset (yet): keep the grid, shrink the budget.
-        extra = QUICK_OVERRIDES if args.quick else ()
-        print(
-            f"reproduce: the learners have no {preset!r} preset; using their defaults"
-            + (f" with {' '.join(extra)}" if extra else "")
-        )
-        preset = None
-        args.overrides = [*extra, *args.overrides]
     status = _run_grid(out, algos, layouts, seeds, preset, args)
     # The paper's Fig. 5: its algorithm against IQL on the large layout (small when quick).
     layout = layouts[-1]

@@ -27,6 +27,7 @@ from agvmarl.experiments.runs import (
     HIGHER_IS_BETTER,
     METRIC_LABELS,
     METRIC_RANGE,
+    PAPER_LEARNERS,
     PAPER_METRICS,
     Run,
     algo_order,
@@ -42,7 +43,7 @@ from agvmarl.rundir import METRIC_COLUMNS
 
 # Okabe–Ito colours (colour-blind safe); the paper's algorithm gets the strongest one and
 # keeps its colour whatever else is plotted.
-FIXED_COLOURS = {"qmix-local": "#D55E00", "qmix": "#0072B2", "vdn": "#009E73", "iql": "#E69F00"}
+FIXED_COLOURS = dict(zip(PAPER_LEARNERS, ("#D55E00", "#0072B2", "#009E73", "#E69F00"), strict=True))
 SPARE_COLOURS = ("#CC79A7", "#56B4E9", "#8C564B", "#000000", "#F0E442", "#7F7F7F")
 PLANNER_STYLES = ("--", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (3, 1)))
 ALL_METRICS = tuple(c for c in METRIC_COLUMNS if c in METRIC_LABELS)

@@ -215,9 +215,14 @@ def layout_order(name: str) -> tuple[int, str]:
     return (known.index(name) if name in known else len(known), name)
 
 
+# The paper's learners, its own algorithm first: the default grid of a sweep and the order
+# (and colours) of tables and figures. Any other algorithm preset or planner may be run too.
+PAPER_LEARNERS = ("qmix-local", "qmix", "vdn", "iql")
+
+
 def algo_order(name: str) -> tuple[int, str]:
     """Sort key: the paper's algorithm first, then its baselines, then the rest by name."""
-    known = ("qmix-local", "qmix", "vdn", "iql")
+    known = PAPER_LEARNERS
     return (known.index(name) if name in known else len(known), name)
 
 

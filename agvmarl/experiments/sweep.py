@@ -51,7 +51,6 @@ from agvmarl.sim.config import warehouse_config_from_overrides
 from agvmarl.sim.layout import BUILTIN_LAYOUTS, load_layout
 
 # The paper's grid (`agvmarl reproduce`): its four learners, and every planner.
-PAPER_LEARNERS = ("qmix-local", "qmix", "vdn", "iql")
 PAPER_PLANNERS = tuple(PLANNERS)
 BACKENDS = ("local", "ray")
 

@@ -16,10 +16,11 @@ from typing import Any
 import numpy as np
 
 from agvmarl import rundir
+from agvmarl.experiments.runs import PAPER_LEARNERS
 
 # How well each made-up algorithm ends up (fraction of the way from random to good), so the
 # curves look like the paper's ordering; unknown names get a middling value.
-_QUALITY = {"qmix-local": 0.95, "qmix": 0.8, "vdn": 0.7, "iql": 0.45}
+_QUALITY = dict(zip(PAPER_LEARNERS, (0.95, 0.8, 0.7, 0.45), strict=True))
 
 
 def _curve(algo: str, layout: str, seed: int, steps: np.ndarray, total: int) -> dict[str, Any]:

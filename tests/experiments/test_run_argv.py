@@ -6,6 +6,7 @@ import pytest
 from agvmarl.cli import build_parser
 from agvmarl.errors import ConfigError
 from agvmarl.experiments import sweep
+from agvmarl.experiments.runs import PAPER_LEARNERS
 from agvmarl.learn.cli import train_argv
 from agvmarl.learn.config import preset_names
 from agvmarl.planners import PLANNERS
@@ -125,7 +126,7 @@ def test_names_are_checked_against_the_registries():
     algos, runs = preset_names()
     # Every algorithm preset and every planner, not only the paper's grid.
     sweep.check_algos([*algos, *(f"planner:{name}" for name in PLANNERS)])
-    assert "vdn-local" in algos and "vdn-local" not in sweep.PAPER_LEARNERS
+    assert "vdn-local" in algos and "vdn-local" not in PAPER_LEARNERS
     assert sweep.PAPER_PLANNERS == tuple(PLANNERS)
     with pytest.raises(ConfigError, match=f"unknown algo 'qmax'; known: {', '.join(algos)} or"):
         sweep.check_algos(["qmax"])
