@@ -218,6 +218,16 @@ def to_mapping(obj: Any) -> dict[str, Any]:
     return plain(obj)
 
 
+# How a learner run's config spells warehouse options: ``env.KEY`` (its ``env`` section).
+ENV_PREFIX = "env."
+
+
+def warehouse_key(key: str) -> str | None:
+    """The warehouse option ``key`` names in a learner's spelling (``env.pick_steps`` ->
+    ``pick_steps``), or None for a learner key (``lr``)."""
+    return key[len(ENV_PREFIX) :] if key.startswith(ENV_PREFIX) else None
+
+
 def parse_override(text: str) -> tuple[str, Any]:
     """``"a.b=3"`` → ``("a.b", 3)``; the value is parsed as YAML so numbers, booleans work."""
     if "=" not in text:

@@ -28,7 +28,7 @@ from typing import Any
 
 import yaml
 
-from agvmarl.config import load_yaml_mapping, parse_override
+from agvmarl.config import load_yaml_mapping, parse_override, warehouse_key
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.experiments import signals
 from agvmarl.experiments.runs import layout_name
@@ -185,14 +185,14 @@ def check_overrides(
         # Planner-only grid: learner keys are kept for learners added to this folder later
         # (the manifest wants the same --set each time); anything else would be dropped.
         for text, (key, _) in zip(overrides, pairs, strict=True):
-            if not key.startswith("env.") and key.split(".")[0] not in KNOWN_KEYS:
+            if warehouse_key(key) is None and key.split(".")[0] not in KNOWN_KEYS:
                 raise ConfigError(
                     f"--set {text.strip()}: no run of this grid uses it (planners take only "
                     "env.KEY=VALUE, e.g. --set env.max_steps=200)"
                 )
     if any(a.startswith("planner:") for a in algos):
         try:  # planners take the env.* keys only (see _overrides_for)
-            warehouse_config_from_overrides(t for t in overrides if t.strip().startswith("env."))
+            warehouse_config_from_overrides(_overrides_for_planners(overrides))
         except ConfigError as exc:
             raise ConfigError(f"--set for the planners: {exc}") from None
 
@@ -385,7 +385,17 @@ def _overrides_for(spec: RunSpec) -> list[str]:
     """
     if not spec.is_planner:
         return list(spec.overrides)
-    return [text[len("env.") :] for text in spec.overrides if text.startswith("env.")]
+    return _overrides_for_planners(spec.overrides)
+
+
+def _overrides_for_planners(overrides: Sequence[str]) -> list[str]:
+    """The ``env.KEY=VALUE`` texts of ``overrides``, without the prefix (``KEY=VALUE``)."""
+    out = []
+    for text in overrides:
+        option = warehouse_key(text.strip())
+        if option is not None:
+            out.append(option)
+    return out
 
 
 LOCK_NAME = LOCK_FILE

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from agvmarl.cli import seed_type
-from agvmarl.config import parse_override, to_mapping
+from agvmarl.config import ENV_PREFIX, parse_override, to_mapping, warehouse_key
 from agvmarl.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -154,7 +154,7 @@ def config_help() -> str:
     from agvmarl.learn.mixers import MIXERS
 
     learner = field_docs(TrainConfig)
-    warehouse = field_docs(warehouse_options(), prefix="env.")
+    warehouse = field_docs(warehouse_options(), prefix=ENV_PREFIX)
     width = max(len(f.key) for f in learner + warehouse)
     dwidth = min(12, max(len(f.default) for f in learner + warehouse))
 
@@ -333,9 +333,10 @@ def run_eval(args: argparse.Namespace) -> int:
     options = {}
     for text in args.overrides:
         key, value = parse_override(text)
-        if not key.startswith("env."):
+        option = warehouse_key(key)
+        if option is None:
             raise ConfigError(f"--set {text}: eval takes warehouse options only (env.KEY=VALUE)")
-        options[key[len("env.") :]] = value
+        options[option] = value
     if args.layout is not None or options:
         run = run.on(args.layout or run.config.layout, options)
     result = run.evaluate(episodes=args.episodes, seed=args.seed)

@@ -221,11 +221,11 @@ class EnvSpec:
 
 def warehouse_batch(layout: str, num_envs: int, options: dict[str, Any]) -> BatchedEnv:
     """Our simulator: ``WarehouseBatch(layout, num_envs, WarehouseConfig(**options))``."""
-    from agvmarl.config import from_mapping
+    from agvmarl.config import ENV_PREFIX, from_mapping
     from agvmarl.sim.config import WarehouseConfig
     from agvmarl.sim.core import WarehouseBatch
 
-    config = from_mapping(WarehouseConfig, options, prefix="env.")
+    config = from_mapping(WarehouseConfig, options, prefix=ENV_PREFIX)
     return WarehouseBatch(layout, num_envs=num_envs, config=config)
 
 

@@ -6,7 +6,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
-from agvmarl.config import from_mapping, nest, opt, parse_override
+from agvmarl.config import from_mapping, nest, opt, parse_override, warehouse_key
 from agvmarl.errors import ConfigError
 from agvmarl.sim.observe import OBSERVATIONS, STATES
 from agvmarl.sim.rewards import REWARDS
@@ -129,5 +129,5 @@ def warehouse_config_from_overrides(texts: Iterable[str]) -> WarehouseConfig:
     pairs = []
     for text in texts:
         key, value = parse_override(text)
-        pairs.append((key[len("env.") :] if key.startswith("env.") else key, value))
+        pairs.append((warehouse_key(key) or key, value))
     return from_mapping(WarehouseConfig, nest(pairs))
