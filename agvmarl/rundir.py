@@ -8,8 +8,10 @@ A run directory holds one learner or planner run::
     RUN/metrics.csv            training_step, env_steps, wall_time_s, then the metrics (each the
                                mean over one evaluation's episodes); one row per evaluation
     RUN/status.json            state (see STATES), counters, timings
-    RUN/episodes.csv           planners: the metrics of every episode, with its seed
-    RUN/tb/                    learners: TensorBoard scalars
+    RUN/episodes.csv           every evaluation episode: training_step, env_steps, episode,
+                               seed, then its metrics (a planner's at training step 0)
+    RUN/tb/                    learners: TensorBoard scalars against training steps
+    RUN/tb/by_env_steps/       learners: the evaluation scalars against environment steps
     RUN/checkpoints/model.pt   learners: the networks, their shapes and config (small)
     RUN/checkpoints/last.pt    learners: everything to continue training exactly (--resume)
     RUN/checkpoints/*.sha256   learners: the SHA-256 of model.pt and last.pt, checked on load
@@ -46,12 +48,16 @@ METRICS_FILE = "metrics.csv"
 STATUS_FILE = "status.json"
 EPISODES_FILE = "episodes.csv"
 TENSORBOARD_DIR = "tb"
+# A TensorBoard run of its own (TensorBoard purges a resumed run's events by step, and these
+# steps count environment steps, not training steps).
+TENSORBOARD_ENV_STEPS_DIR = "by_env_steps"
 CHECKPOINT_DIR = "checkpoints"
 MODEL_FILE = "model.pt"
 LAST_FILE = "last.pt"
 LOCK_FILE = ".lock"
-# What of a run directory is kept in a repository (agvmarl collect): small text files.
-KEPT_FILES = (CONFIG_FILE, METRICS_FILE, STATUS_FILE)
+# What of a run directory is kept in a repository (agvmarl collect): small text files (a
+# paper run's episodes.csv, 400 evaluations of 5 episodes, is about 200 kB).
+KEPT_FILES = (CONFIG_FILE, METRICS_FILE, STATUS_FILE, EPISODES_FILE)
 
 
 @dataclass(frozen=True)
@@ -79,6 +85,10 @@ class RunFiles:
     @property
     def tensorboard(self) -> Path:
         return self.root / TENSORBOARD_DIR
+
+    @property
+    def tensorboard_env_steps(self) -> Path:
+        return self.root / TENSORBOARD_DIR / TENSORBOARD_ENV_STEPS_DIR
 
     @property
     def checkpoints(self) -> Path:
@@ -128,16 +138,14 @@ def _cell(value: Any, digits: int | None) -> str:
     return str(value)
 
 
-def append_metrics(
-    run_dir: str | Path,
+def _append_rows(
+    path: Path,
     columns: Sequence[str],
     rows: Iterable[Mapping[str, Any]],
-    digits: int | None = None,
+    digits: int | None,
 ) -> None:
-    """Append ``rows`` to ``metrics.csv`` (writing the header ``columns`` first if the file
-    is missing or empty). A column a row lacks is NaN; floats are written in full, or
-    rounded to ``digits`` decimals."""
-    path = files(run_dir).metrics
+    """Append ``rows`` to the CSV file ``path`` (the header ``columns`` first if it is missing
+    or empty); a full disk's half row is cut back."""
     size = path.stat().st_size if path.is_file() else 0
     try:
         with path.open("a", newline="") as fh:
@@ -153,6 +161,18 @@ def append_metrics(
         raise
 
 
+def append_metrics(
+    run_dir: str | Path,
+    columns: Sequence[str],
+    rows: Iterable[Mapping[str, Any]],
+    digits: int | None = None,
+) -> None:
+    """Append ``rows`` to ``metrics.csv`` (writing the header ``columns`` first if the file
+    is missing or empty). A column a row lacks is NaN; floats are written in full, or
+    rounded to ``digits`` decimals."""
+    _append_rows(files(run_dir).metrics, columns, rows, digits)
+
+
 def write_metrics(
     run_dir: str | Path,
     columns: Sequence[str],
@@ -164,14 +184,9 @@ def write_metrics(
     append_metrics(run_dir, columns, rows, digits)
 
 
-def truncate_metrics(run_dir: str | Path, last_step: int) -> list[str]:
-    """Drop the rows of ``metrics.csv`` after training step ``last_step`` (a resumed run
-    recomputes them from its checkpoint), and any damaged row: a last line without its line
-    end (a process killed while writing it), or one of the wrong width or without a step.
-
-    Returns one warning per damaged row dropped. The file is rewritten atomically.
-    """
-    path = files(run_dir).metrics
+def _truncate_rows(path: Path, last_step: int) -> list[str]:
+    """Drop the rows of the CSV file ``path`` (first column: the training step) after
+    ``last_step``, and its damaged rows; see :func:`truncate_metrics`."""
     if not path.exists():
         return []
     with path.open(newline="") as f:
@@ -209,27 +224,30 @@ def truncate_metrics(run_dir: str | Path, last_step: int) -> list[str]:
     return warnings
 
 
+def truncate_metrics(run_dir: str | Path, last_step: int) -> list[str]:
+    """Drop the rows of ``metrics.csv`` after training step ``last_step`` (a resumed run
+    recomputes them from its checkpoint), and any damaged row: a last line without its line
+    end (a process killed while writing it), or one of the wrong width or without a step.
+
+    Returns one warning per damaged row dropped. The file is rewritten atomically.
+    """
+    return _truncate_rows(files(run_dir).metrics, last_step)
+
+
 def _to_float(text: str) -> float:
     """A metrics cell as a float: empty is NaN; ValueError if it is not a number."""
     text = text.strip()
     return float(text) if text else math.nan
 
 
-def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
-    """Columns of a ``metrics.csv`` as float arrays (empty cells and ``nan`` become NaN; any
-    other cell that is not a number is an AgvmarlError naming its line and column).
-
-    Rows are sorted by ``training_step`` and a repeated step keeps its last row, so a run that
-    was resumed and re-evaluated a step does not count it twice.
-    """
-    path = Path(path)
+def _read_columns(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
+    """``(header, columns as float arrays)`` of a CSV file of numbers (see
+    :func:`read_metrics`); ``([], {})`` for an empty file."""
     try:
         with path.open(newline="") as fh:
             reader = csv.DictReader(fh)
             if reader.fieldnames is None:
-                return {}
-            if "training_step" not in reader.fieldnames:
-                raise AgvmarlError(f"{path}: no training_step column")
+                return [], {}
             rows = list(reader)
     except OSError as exc:
         raise AgvmarlError(f"{path}: cannot read ({exc.strerror})") from exc
@@ -247,6 +265,22 @@ def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
                     f"{path}: line {i + 2}, column {name}: {cell!r} is not a number"
                 ) from None
         columns[name] = values
+    return list(reader.fieldnames), columns
+
+
+def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
+    """Columns of a ``metrics.csv`` as float arrays (empty cells and ``nan`` become NaN; any
+    other cell that is not a number is an AgvmarlError naming its line and column).
+
+    Rows are sorted by ``training_step`` and a repeated step keeps its last row, so a run that
+    was resumed and re-evaluated a step does not count it twice.
+    """
+    path = Path(path)
+    header, columns = _read_columns(path)
+    if not header:
+        return {}
+    if "training_step" not in columns:
+        raise AgvmarlError(f"{path}: no training_step column")
     steps = columns["training_step"]
     keep = np.isfinite(steps)
     if not keep.all():
@@ -259,17 +293,62 @@ def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
     return {k: v[idx] for k, v in columns.items()}
 
 
+# -------------------------------------------------------------------------------- episodes
+# The first columns of every episodes.csv: which evaluation an episode belongs to (its
+# training step and environment steps; 0 and 0 for a planner), its number within that
+# evaluation, and its environment seed. The episode's metrics follow: the SPEC §7 scalars
+# for our warehouse (EPISODE_COLUMNS), what the environment reports otherwise.
+EPISODE_BOOKKEEPING = ("training_step", "env_steps", "episode", "seed")
+EPISODE_COLUMNS = (*EPISODE_BOOKKEEPING, *SCALAR_METRICS)
+
+
+def append_episodes(
+    run_dir: str | Path,
+    columns: Sequence[str],
+    rows: Iterable[Mapping[str, Any]],
+    digits: int | None = None,
+) -> None:
+    """Append ``rows`` (one per episode: :data:`EPISODE_BOOKKEEPING`, then metrics) to
+    ``episodes.csv``, as :func:`append_metrics` does to ``metrics.csv``."""
+    _append_rows(files(run_dir).episodes, columns, rows, digits)
+
+
+def truncate_episodes(run_dir: str | Path, last_step: int) -> list[str]:
+    """Drop the rows of ``episodes.csv`` after training step ``last_step`` and its damaged
+    rows, as :func:`truncate_metrics` does: a resumed run plays those evaluations again."""
+    return _truncate_rows(files(run_dir).episodes, last_step)
+
+
+def read_episodes(path: str | Path) -> dict[str, np.ndarray]:
+    """Columns of an ``episodes.csv`` as float arrays, rows sorted by ``training_step`` (in
+    file order within a step), cells read as :func:`read_metrics` reads them.
+
+    Files written before the learners kept their episodes (planner runs: ``episode``,
+    ``seed``, metrics) read with ``training_step`` and ``env_steps`` 0.
+    """
+    path = Path(path)
+    header, columns = _read_columns(path)
+    if not header:
+        return {}
+    n = len(next(iter(columns.values())))
+    for name in ("training_step", "env_steps"):
+        columns.setdefault(name, np.zeros(n))
+    order = np.argsort(columns["training_step"], kind="stable")
+    first = [k for k in EPISODE_BOOKKEEPING if k in columns]
+    return {k: columns[k][order] for k in first + [k for k in header if k not in first]}
+
+
 def write_episodes(
     run_dir: str | Path, first_seed: int, episodes: Sequence[Mapping[str, float]]
 ) -> None:
-    """Write ``episodes.csv``: episode index, its seed (``first_seed + index``) and its SPEC
-    §7 metrics, one row per episode."""
-    with files(run_dir).episodes.open("w", newline="") as fh:
-        fields = ["episode", "seed", *SCALAR_METRICS]
-        writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
-        writer.writeheader()
-        for i, ep in enumerate(episodes):
-            writer.writerow({"episode": i, "seed": first_seed + i, **ep})
+    """Write a planner run's ``episodes.csv`` (:data:`EPISODE_COLUMNS`): its one evaluation
+    at training step 0, episode ``i`` played on seed ``first_seed + i``."""
+    rows = [
+        {"training_step": 0, "env_steps": 0, "episode": i, "seed": first_seed + i, **ep}
+        for i, ep in enumerate(episodes)
+    ]
+    files(run_dir).episodes.unlink(missing_ok=True)
+    append_episodes(run_dir, EPISODE_COLUMNS, rows)
 
 
 # --------------------------------------------------------------------------------- status
@@ -515,6 +594,8 @@ __all__ = [
     "CHECKPOINT_DIR",
     "CONFIG_FILE",
     "EPISODES_FILE",
+    "EPISODE_BOOKKEEPING",
+    "EPISODE_COLUMNS",
     "EVAL_OFFSET",
     "FINAL_EVAL_EPISODE",
     "HELD_OUT_SEED",
@@ -531,20 +612,24 @@ __all__ = [
     "STATES",
     "STATUS_FILE",
     "TENSORBOARD_DIR",
+    "TENSORBOARD_ENV_STEPS_DIR",
     "UNFINISHED_STATES",
     "UNREADABLE",
     "RunFiles",
     "RunInUse",
     "RunLock",
+    "append_episodes",
     "append_metrics",
     "eval_seeds",
     "files",
     "first_episode_seed",
     "lock_run",
     "read_config",
+    "read_episodes",
     "read_metrics",
     "read_status",
     "train_seeds",
+    "truncate_episodes",
     "truncate_metrics",
     "config_text",
     "write_config",

@@ -137,9 +137,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "collect",
         help="copy the small files of finished runs into a results folder (e.g. docs/results)",
-        description="Copy config.yaml, metrics.csv and status.json (no checkpoints) of every "
-        "finished run under SOURCE into DEST/runs/<layout>/<algo>/seed<k>/, so a grid can be "
-        "completed over several sittings and its figures rebuilt from DEST alone.",
+        description="Copy config.yaml, metrics.csv, status.json and episodes.csv (no "
+        "checkpoints) of every finished run under SOURCE into DEST/runs/<layout>/<algo>/seed<k>/, "
+        "so a grid can be completed over several sittings and its figures rebuilt from DEST "
+        "alone.",
     )
     p.add_argument("source", help="results directory with run directories below it")
     p.add_argument("dest", help="results directory to copy into")

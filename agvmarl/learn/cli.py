@@ -1,5 +1,5 @@
-"""``agvmarl train`` and ``agvmarl eval``. Torch is imported inside the handlers only, so
-``agvmarl --help`` stays fast."""
+"""``agvmarl train``, ``agvmarl eval`` and ``agvmarl export``. Torch is imported inside the
+handlers only, so ``agvmarl --help`` stays fast."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ if TYPE_CHECKING:
 
 def register(sub: argparse._SubParsersAction) -> None:
     from agvmarl.learn.config import ALGOS, RUN_PRESETS, TrainConfig
+    from agvmarl.learn.export import FORMATS
 
     algos = ", ".join(ALGOS)
     p = sub.add_parser(
@@ -91,6 +92,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     e.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
     e.set_defaults(func=run_eval)
+
+    x = sub.add_parser(
+        "export",
+        help=f"write a trained run's agent network to one file ({', '.join(FORMATS)})",
+        description="Write the agent network of a learner run as one file that runs without "
+        "agvmarl: (obs (M, *obs_shape), hidden (M, rnn_hidden)) float32 -> (q (M, n_actions), "
+        "hidden_out (M, rnn_hidden)), M agents at once, hidden zeros at an episode's start "
+        "(docs/learners.md, 'Export and deployment').",
+    )
+    x.add_argument("run", help="learner run directory")
+    x.add_argument(
+        "--format",
+        required=True,
+        choices=list(FORMATS),
+        help=f"{', '.join(FORMATS)} (onnx needs: pip install 'agvmarl[export]')",
+    )
+    x.add_argument("--out", required=True, help="file to write")
+    x.set_defaults(func=run_export)
 
 
 def train_argv(
@@ -311,7 +330,7 @@ def run_train(args: argparse.Namespace) -> int:
     )
     for key, value in last.items():
         print(f"  {key:20s} {value:10.3f}")
-    print(f"results: {out}/metrics.csv, {out}/tb, {out}/checkpoints")
+    print(f"results: {out}/metrics.csv, {out}/episodes.csv, {out}/tb, {out}/checkpoints")
     if status["state"] == "interrupted":
         print(f"continue with: agvmarl train --out {out} --resume")
         return _interrupted_exit_code(trainer.stop_signal)
@@ -375,3 +394,16 @@ def _cell(v: float | None) -> str:
 def _nan_to_none(d: dict[str, float]) -> dict[str, float | None]:
     """JSON has no NaN: a metric without a value (no leg completed) becomes null."""
     return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in d.items()}
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from agvmarl.learn.export import export
+
+    sig = export(args.run, args.format, args.out)
+    obs = ", ".join(map(str, sig["inputs"]["obs"]))
+    print(
+        f"wrote {args.out}: {sig['algo']} agent network ({args.format}); "
+        f"obs ({obs}), hidden (M, {sig['rnn_hidden']}) -> q (M, {sig['n_actions']}), "
+        f"hidden_out (M, {sig['rnn_hidden']})"
+    )
+    return 0

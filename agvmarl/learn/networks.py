@@ -3,6 +3,8 @@
 Image-shaped observations ``(C, H, W)`` (or ``(H, W)``) go through a small CNN, flat vectors
 ``(D,)`` through a linear layer, so the same network serves our warehouse and any PettingZoo
 environment. All AGVs share the weights; ``agent_id=True`` appends a one-hot agent id.
+:class:`FlatAgentNetwork` is one step of it over a flat batch of agents (what
+``agvmarl export`` writes).
 """
 
 from __future__ import annotations
@@ -164,3 +166,26 @@ class AgentNetwork(nn.Module):
         hs = torch.cat(outs, dim=1) if len(outs) > 1 else outs[0]  # (B*N, T, H)
         hs = hs.reshape(B, N, T, -1).transpose(1, 2)
         return self.head(hs), h.reshape(B, N, -1)
+
+
+class FlatAgentNetwork(nn.Module):
+    """One greedy step of an :class:`AgentNetwork` over a flat batch of ``M`` agents.
+
+    ``obs (M, *obs_shape)`` and ``hidden (M, rnn_hidden)`` float32 (zeros at an episode's
+    start) -> ``q (M, n_actions)`` and the next ``hidden (M, rnn_hidden)``. With
+    ``agent_id`` the batch is read as groups of ``n_agents``: row ``m`` is agent
+    ``m % n_agents`` (``M`` a multiple of it); otherwise the rows are any agents at all.
+    """
+
+    def __init__(self, agent: AgentNetwork) -> None:
+        super().__init__()
+        self.agent = agent
+        self.group = agent.n_agents if agent.agent_id else 1  # agents per environment
+
+    def forward(self, obs: torch.Tensor, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        a = self.agent
+        q, h = a(
+            obs.reshape(-1, self.group, *a.obs_shape),
+            hidden.reshape(-1, self.group, a.rnn_hidden),
+        )
+        return q.reshape(-1, a.n_actions), h.reshape(-1, a.rnn_hidden)

@@ -1,10 +1,11 @@
-"""A trained agent network as a :class:`agvmarl.sim.episodes.Policy`, and loading it from a
-learner's run directory."""
+"""A trained agent network as a :class:`agvmarl.sim.episodes.Policy` (:class:`LearnedPolicy`)
+or as a policy over PettingZoo dicts (:class:`DictPolicy`), and loading it from a learner's
+run directory."""
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -127,7 +128,7 @@ def _explain_missing_model(run_dir: Path) -> None:
     if not paths.checkpoints.is_dir():
         raise CheckpointError(
             f"{run_dir}: no checkpoints/ here (not a learner run, or a collected copy that "
-            "keeps only config.yaml, metrics.csv and status.json)"
+            f"keeps only {', '.join(rundir.KEPT_FILES)})"
         )
 
 
@@ -136,3 +137,113 @@ def load_learned_policy(run_dir: str | Path, device: str = "cpu") -> LearnedPoli
     Any run directory, learner or planner: :func:`agvmarl.experiments.sources.load_policy`."""
     cfg, agent, _ = load_model(run_dir, device)
     return LearnedPolicy(agent, name=cfg.algo, device=device)
+
+
+class DictPolicy:
+    """A trained agent network for your own PettingZoo loop: observation dicts in, action
+    dicts out, greedy, one GRU state per agent.
+
+    ``policy``: a learner's run directory or a :class:`LearnedPolicy` (its first network).
+    Each :meth:`act` advances the state of the agents it is given; :meth:`reset` (call it
+    at every ``env.reset()``) zeroes them all. Example with our warehouse::
+
+        env = agvmarl.parallel_env(layout="small")
+        policy = DictPolicy("runs/qmix-local")
+        observations, infos = env.reset(seed=0)
+        policy.reset()
+        while env.agents:
+            actions = policy.act(observations)
+            observations, rewards, terminations, truncations, infos = env.step(actions)
+
+    An observation is an array of the network's ``obs_shape`` or a dict with it under
+    ``"observation"`` (and, if ``action_masks`` is not given, the agent's ``"action_mask"``).
+    Agents act independently: each takes its best action under its own mask (the warehouse's
+    parallel env then executes the joint action in its commit order, turning an action that
+    has become invalid into STOP). A network trained with ``agent_id`` tells agents apart by
+    position: the agents of the first :meth:`act` after :meth:`reset`, in their order, must
+    be all of its ``n_agents``.
+    """
+
+    def __init__(self, policy: LearnedPolicy | str | Path, device: str = "cpu") -> None:
+        if not isinstance(policy, LearnedPolicy):
+            policy = load_learned_policy(policy, device)
+        self.agent = policy.agent
+        self.device = policy.device
+        self.name = policy.name
+        self.agents: list[str] = []  # in the network's order (its one-hot ids, if any)
+        self.hidden: torch.Tensor | None = None  # (1, len(agents), rnn_hidden)
+
+    def reset(self) -> None:
+        """Forget every agent's GRU state: the next :meth:`act` starts an episode."""
+        self.agents, self.hidden = [], None
+
+    def _track(self, names: Sequence[str]) -> None:
+        """Give each agent not seen since :meth:`reset` a zero GRU state."""
+        new = [a for a in names if a not in self.agents]
+        if not new:
+            return
+        if self.agent.agent_id and (self.agents or len(new) != self.agent.n_agents):
+            raise ConfigError(
+                f"{self.name} was trained with agent_id on {self.agent.n_agents} agents: the "
+                f"first act() after reset() must give all of them, got {len(new)} new ones"
+            )
+        zeros = self.agent.init_hidden(1, self.device, len(self.agents) + len(new))
+        if self.hidden is not None:
+            zeros[:, : len(self.agents)] = self.hidden
+        self.agents += new
+        self.hidden = zeros
+
+    def q_values(self, observations: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """``{agent: (n_actions,) Q-values}`` for ``observations`` (advances the GRU state
+        of those agents only)."""
+        names = list(observations)
+        self._track(names)
+        assert self.hidden is not None  # _track set it
+        obs = np.zeros((1, len(self.agents), *self.agent.obs_shape), dtype=np.float32)
+        index = {a: i for i, a in enumerate(self.agents)}
+        for name in names:
+            o = observations[name]
+            value = np.asarray(o["observation"] if isinstance(o, Mapping) else o)
+            if value.shape != self.agent.obs_shape:
+                raise ConfigError(
+                    f"{name}: observation of shape {value.shape}; {self.name} was trained on "
+                    f"{self.agent.obs_shape}"
+                )
+            obs[0, index[name]] = value
+        q, hidden = greedy_q(self.agent, obs, self.hidden, self.device)
+        # Agents not acting now keep their state (the others' inputs were placeholders).
+        acting = torch.zeros(len(self.agents), dtype=torch.bool, device=hidden.device)
+        acting[[index[a] for a in names]] = True
+        self.hidden = torch.where(acting[None, :, None], hidden, self.hidden)
+        return {name: q[0, index[name]] for name in names}
+
+    def act(
+        self,
+        observations: Mapping[str, Any],
+        action_masks: Mapping[str, Any] | None = None,
+    ) -> dict[str, int]:
+        """``{agent: action}``: each agent's best action under its mask (``action_masks``,
+        else the ``"action_mask"`` of its observation dict, else every action)."""
+        out = {}
+        for name, q in self.q_values(observations).items():
+            mask = _mask_of(name, observations[name], action_masks, q.size)
+            if not mask.any():
+                raise ValueError(f"{name}: its action mask allows no action")
+            out[name] = int(np.argmax(np.where(mask, q, -np.inf)))
+        return out
+
+
+def _mask_of(
+    name: str, observation: Any, action_masks: Mapping[str, Any] | None, n_actions: int
+) -> np.ndarray:
+    """An agent's ``(n_actions,)`` bool mask (see :meth:`DictPolicy.act`)."""
+    if action_masks is not None:
+        mask = action_masks[name]
+    elif isinstance(observation, Mapping) and "action_mask" in observation:
+        mask = observation["action_mask"]
+    else:
+        return np.ones(n_actions, dtype=bool)
+    mask = np.asarray(mask).astype(bool)
+    if mask.shape != (n_actions,):
+        raise ValueError(f"{name}: action mask of shape {mask.shape}, expected ({n_actions},)")
+    return mask

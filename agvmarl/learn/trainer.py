@@ -6,9 +6,11 @@ one training step on ``batch_size`` sampled chunks. Every ``eval_every`` trainin
 ``eval_episodes`` greedy episodes are run (and once before training, as step 0).
 
 The run directory (:mod:`agvmarl.rundir`): ``config.yaml`` (the resolved TrainConfig),
-``metrics.csv`` (one row per evaluation: the means of its episodes), ``status.json``
-(state, counters, timings), ``tb/`` (TensorBoard scalars) and ``checkpoints/`` (``model.pt``,
-the networks; ``last.pt``, everything, for ``--resume``).
+``metrics.csv`` (one row per evaluation: the means of its episodes), ``episodes.csv`` (one
+row per evaluation episode, with its seed), ``status.json`` (state, counters, timings),
+``tb/`` (TensorBoard scalars against training steps; ``tb/by_env_steps/`` the evaluation
+scalars against environment steps) and ``checkpoints/`` (``model.pt``, the networks;
+``last.pt``, everything, for ``--resume``).
 
 Ctrl-C (SIGINT) finishes the current training step, saves ``last.pt`` and marks the run
 interrupted; resuming continues exactly where it stopped (same results as a run that was
@@ -178,7 +180,7 @@ class Trainer:
             f"{self.out}: the run there stopped before its first checkpoint ({state}); "
             "starting it over"
         )
-        for path in (self.files.config, self.files.status, self.files.metrics):
+        for path in (self.files.config, self.files.status, self.files.metrics, self.files.episodes):
             path.unlink(missing_ok=True)
         for folder in (self.files.tensorboard, self.files.checkpoints):
             if folder.is_dir():
@@ -190,7 +192,7 @@ class Trainer:
         ``out`` holds no run; ConfigError if it holds what is not a learner run of ours
         (a planner run, someone's own ``config.yaml``), which is never replaced."""
         f = self.files
-        if not any(p.exists() for p in (f.config, f.status, f.metrics, f.checkpoints)):
+        if not any(p.exists() for p in (f.config, f.status, f.metrics, f.episodes, f.checkpoints)):
             return None
         try:
             config = rundir.read_config(self.out)
@@ -208,6 +210,7 @@ class Trainer:
         self._eval_envs: dict[int, Any] = {}  # batch size -> env batch
         self.pending: list[dict[str, Any]] = []  # evaluation snapshots not yet run
         self._columns: list[str] | None = None  # of metrics.csv, from its first row
+        self._episode_columns: list[str] | None = None  # of episodes.csv, likewise
         e = self.env
         self.shapes = {
             "obs_shape": list(e.obs_shape),
@@ -250,6 +253,7 @@ class Trainer:
         self.config_changes: list[dict[str, Any]] = []
         self._stop = StopRequest()
         self.writer: Any = None
+        self.env_steps_writer: Any = None  # TensorBoard's evaluation scalars by env steps
         self._pool: ThreadPoolExecutor | None = None
         self._future: Future[Chunks] | None = None
         self._ready: Chunks | None = None  # a prefetched batch not yet trained on
@@ -329,6 +333,11 @@ class Trainer:
         # Rounded: the means of a few noisy episodes carry no more digits.
         rundir.append_metrics(self.out, self._columns, [row], digits=6)
 
+    def _append_episodes(self, rows: list[dict[str, float]]) -> None:
+        if self._episode_columns is None:
+            self._episode_columns = list(rows[0])
+        rundir.append_episodes(self.out, self._episode_columns, rows, digits=6)
+
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self) -> None:
         """Write ``model.pt`` and ``last.pt`` (together, atomically); TrainingFailed instead
@@ -366,6 +375,7 @@ class Trainer:
             "sample_rng": self.sample_rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
             "columns": self._columns,
+            "episode_columns": self._episode_columns,
             "last_eval": self.last_eval,
             "prefetched": dataclasses.asdict(self._ready) if self._ready else None,
             "config_changes": self.config_changes,
@@ -435,8 +445,12 @@ class Trainer:
             self._ready = Chunks(**d["prefetched"])
         if d.get("columns"):
             self._columns = list(d["columns"])
+        if d.get("episode_columns"):
+            self._episode_columns = list(d["episode_columns"])
         # Rows after the checkpoint are recomputed; a row half written by a killed run goes.
         for warning in rundir.truncate_metrics(self.out, self.step):
+            _warn(warning)
+        for warning in rundir.truncate_episodes(self.out, self.step):
             _warn(warning)
 
     # ------------------------------------------------------------------ evaluation
@@ -479,14 +493,30 @@ class Trainer:
         self.timers.eval_cpu += cpu
         self.timers.eval += wall
         for k, p in enumerate(self.pending):
-            means = EvalResult(result.episodes[k * E : (k + 1) * E]).mean
+            episodes = result.episodes[k * E : (k + 1) * E]
+            means = EvalResult(episodes).mean
+            where = {"training_step": p["training_step"], "env_steps": p["env_steps"]}
+            self._append_episodes(
+                [
+                    {
+                        **where,
+                        "episode": j,
+                        "seed": seeds[k * E + j],
+                        **{m: ep.get(m, math.nan) for m in means},
+                    }
+                    for j, ep in enumerate(episodes)
+                ]
+            )
             row = {key: p[key] for key in rundir.BOOKKEEPING_COLUMNS}
             self._append_metrics({**row, **means})
             self.last_eval = means
-            if self.writer is not None:
-                for key, v in means.items():
-                    if math.isfinite(v):
-                        self.writer.add_scalar(f"eval/{key}", v, p["training_step"])
+            for key, v in means.items():
+                if not math.isfinite(v):
+                    continue
+                if self.writer is not None:
+                    self.writer.add_scalar(f"eval/{key}", v, p["training_step"])
+                if self.env_steps_writer is not None:
+                    self.env_steps_writer.add_scalar(f"eval_by_env_steps/{key}", v, p["env_steps"])
         self.pending = []
 
     # ------------------------------------------------------------------ sampling
@@ -527,7 +557,14 @@ class Trainer:
         self._main_cpu_start = time.thread_time()
         try:
             rundir.write_config(self.out, to_mapping(self.cfg))
-            self.writer = _tensorboard(self.files.tensorboard, purge_step=self.step or None)
+            # TensorBoard hides a resumed run's events from the purge step on: those logged
+            # after its checkpoint (at this training step and these environment steps).
+            resumed = self.checkpoint_step is not None
+            self.writer = _tensorboard(self.files.tensorboard, self.step + 1 if resumed else None)
+            self.env_steps_writer = _tensorboard(
+                self.files.tensorboard_env_steps,
+                self.collector.env_steps + 1 if resumed else None,
+            )
             self._write_status("running")
             with self._stop, _Bar(self.progress, self.cfg.total_steps, self.step) as bar:
                 state = self._train(stop_at, bar)
@@ -544,8 +581,9 @@ class Trainer:
                 raise
             raise error from exc
         finally:
-            if self.writer is not None:
-                self.writer.close()
+            for writer in (self.writer, self.env_steps_writer):
+                if writer is not None:
+                    writer.close()
             if self._pool is not None:
                 self._pool.shutdown()
                 self._pool = None

@@ -90,6 +90,7 @@ def test_collect_copies_small_files_of_finished_runs_only(tmp_path):
     done = write_run(src / "a", {"algo": "qmix", "layout": "small", "seed": 3}, rows)
     (done / "checkpoints").mkdir()
     (done / "checkpoints" / "last.pt").write_bytes(b"big")
+    (done / "episodes.csv").write_text("training_step,env_steps,episode,seed,deliveries\n")
     write_run(src / "b", {"algo": "iql", "layout": "small", "seed": 0}, rows, state="running")
     write_run(src / "c", {"planner": "pibt", "layout": "large", "seed": 1}, rows)
     dest = tmp_path / "dest"
