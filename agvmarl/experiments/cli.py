@@ -395,6 +395,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     html_path, md_path = write_report(out)  # also draws the curves and tables
     print(f"wrote {out / 'figures'}/curves_*, {out / 'tables'}/final.*")
     print(f"wrote {html_path}\nwrote {md_path}")
+    _write_marl_eval(out, 5)  # the report's final window
     return status
 
 
@@ -418,7 +419,22 @@ def cmd_plot(args: argparse.Namespace) -> int:
         reference=_reference(args),
     ):
         print(f"wrote {path}")
+    _write_marl_eval(Path(args.results), args.final_window)
     return 0
+
+
+def _write_marl_eval(results: Path, final_window: int) -> None:
+    """``RESULTS/tables/marl_eval.json`` (:mod:`agvmarl.experiments.marl_eval`), saying which
+    runs gave only per-evaluation means."""
+    from agvmarl.experiments.marl_eval import write_marl_eval
+    from agvmarl.experiments.runs import find_runs
+
+    path, episodes, means = write_marl_eval(find_runs(results), results / "tables", final_window)
+    print(
+        f"wrote {path} (marl-eval raw data of {len(episodes) + len(means)} learner runs: "
+        f"{len(episodes)} per episode, {len(means)} from the means of metrics.csv, having no "
+        "episodes.csv)"
+    )
 
 
 def _sources(args: argparse.Namespace, run_specs: list[str]) -> list:

@@ -36,7 +36,15 @@ from agvmarl.experiments.runs import (
     group_runs,
     warehouse_config,
 )
-from agvmarl.experiments.stats import Difference, Summary, summarize, t_ppf, welch_difference
+from agvmarl.experiments.stats import (
+    IQM_RESAMPLES,
+    IQM_SEED,
+    Difference,
+    Summary,
+    summarize,
+    t_ppf,
+    welch_difference,
+)
 from agvmarl.experiments.tables import Bold, Section, Table, Value, write_sections
 from agvmarl.rundir import METRIC_COLUMNS
 
@@ -223,17 +231,22 @@ def final_section(
     explained = (
         f"Final performance of a run: mean of its last {window} evaluations (planners: "
         "all). Over runs: mean ± half width of the 95 % Student-t interval, and the "
-        "interquartile mean (⌊n/4⌋ cut at each end)." + (f" {note}" if note else "")
+        "interquartile mean (⌊n/4⌋ cut at each end; final.csv has its 95 % percentile "
+        f"bootstrap interval over the runs, {IQM_RESAMPLES} resamples, seed {IQM_SEED})."
+        + (f" {note}" if note else "")
     )
     cols = ["layout", "algo", "n_runs", "final_step"]
     for m in ALL_METRICS:
         cols += [f"{m}_mean", f"{m}_ci95", f"{m}_iqm", f"{m}_sd", f"{m}_n"]
+        cols += [f"{m}_iqm_low", f"{m}_iqm_high"]
     data: list[tuple[Value, ...]] = []
     for r in rows:
         line: list[Value] = [r.layout, r.algo, r.n_runs, r.final_step]
         for m in ALL_METRICS:
             s = r.stats.get(m)
-            line += [s.mean, s.half_width, s.iqm, s.sd, s.n] if s else [""] * 5
+            line += (
+                [s.mean, s.half_width, s.iqm, s.sd, s.n, s.iqm_low, s.iqm_high] if s else [""] * 7
+            )
         data.append(tuple(line))
     return Section(
         "final",

@@ -1,13 +1,15 @@
-"""Small, exact statistics for reporting runs: Student-t quantiles, confidence intervals, IQM.
+"""Small, exact statistics for reporting runs: Student-t quantiles, confidence intervals, IQM
+with a stratified bootstrap interval, Welch's test, the sign test.
 
 The t quantile is computed from the regularised incomplete beta function (a Lentz continued
-fraction, as in Numerical Recipes §6.4), inverted by bisection, so the project needs no scipy.
+fraction, as in Numerical Recipes §6.4), inverted by bisection, so the project needs no scipy
+(the tests check every function against scipy where it is installed).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,9 +133,47 @@ def iqm(samples: Iterable[float]) -> float:
     return float(x[cut : n - cut].mean())
 
 
+# The IQM's bootstrap interval: resamples drawn, and the seed of their generator (fixed, so
+# that a table is the same every time it is made).
+IQM_RESAMPLES = 2000
+IQM_SEED = 0
+
+
+def iqm_interval(
+    strata: Sequence[Iterable[float]],
+    confidence: float = 0.95,
+    resamples: int = IQM_RESAMPLES,
+    seed: int = IQM_SEED,
+) -> tuple[float, float, float]:
+    """``(iqm, low, high)``: the IQM of the finite samples of all ``strata`` pooled, and its
+    stratified percentile bootstrap interval.
+
+    Each of ``resamples`` resamples draws, within every stratum (e.g. a task or layout:
+    the runs of one), as many samples as it holds, with replacement, and takes the IQM of
+    them all; ``low`` and ``high`` are the ``(1 ∓ confidence) / 2`` quantiles of those IQMs
+    (rliable's interval estimate of the IQM over runs and tasks). The generator is NumPy's
+    ``default_rng(seed)``. The interval is NaN when no stratum has two samples (nothing to
+    resample), all of it NaN when there are no samples.
+    """
+    groups = [x for x in (_clean(s) for s in strata) if x.size]
+    if not groups:
+        return math.nan, math.nan, math.nan
+    estimate = iqm(np.concatenate(groups))
+    if all(x.size < 2 for x in groups):
+        return estimate, math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    draws = np.concatenate([x[rng.integers(0, x.size, (resamples, x.size))] for x in groups], 1)
+    draws.sort(axis=1)
+    cut = draws.shape[1] // 4  # as iqm(): ⌊n/4⌋ off each end
+    boot = draws[:, cut : draws.shape[1] - cut].mean(axis=1)
+    low, high = np.quantile(boot, [(1.0 - confidence) / 2.0, (1.0 + confidence) / 2.0])
+    return estimate, float(low), float(high)
+
+
 @dataclass(frozen=True)
 class Summary:
-    """Statistics of one metric over runs (seeds)."""
+    """Statistics of one metric over runs (seeds); ``iqm_low``/``iqm_high``: the IQM's 95 %
+    bootstrap interval over the runs (:func:`iqm_interval`, one stratum)."""
 
     n: int
     mean: float
@@ -141,6 +181,8 @@ class Summary:
     half_width: float
     iqm: float
     median: float
+    iqm_low: float = math.nan
+    iqm_high: float = math.nan
 
     @property
     def low(self) -> float:
@@ -152,12 +194,14 @@ class Summary:
 
 
 def summarize(samples: Iterable[float], confidence: float = 0.95) -> Summary:
-    """Mean, sd, t-interval half width, IQM and median of the finite samples."""
+    """Mean, sd, t-interval half width, IQM (with its bootstrap interval at the same
+    ``confidence``) and median of the finite samples."""
     x = _clean(samples)
     mean, half = mean_ci(x, confidence)
     sd = float(x.std(ddof=1)) if x.size > 1 else math.nan
     median = float(np.median(x)) if x.size else math.nan
-    return Summary(int(x.size), mean, sd, half, iqm(x), median)
+    middle, low, high = iqm_interval([x], confidence)
+    return Summary(int(x.size), mean, sd, half, middle, median, low, high)
 
 
 @dataclass(frozen=True)
