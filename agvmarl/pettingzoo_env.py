@@ -29,8 +29,10 @@ convention, the agents list is emptied (parallel) or drained by ``step(None)`` c
 users (e.g. ``core.episode_metrics()``, ``core.snapshot()``).
 
 ``reset(seed=None)`` uses the constructor's ``seed`` on the first reset and continues with the
-next episode of the same seed afterwards; ``reset(options=...)`` ignores its options (the
-warehouse is configured at construction).
+next episode of the same seed afterwards. ``reset(options=...)`` has no options: the
+warehouse is configured at construction, so a warehouse option there (``max_steps``, ...) is a
+ConfigError saying so; any other key is ignored (PettingZoo's API test passes one, and
+expects neither an error nor a warning).
 """
 
 from __future__ import annotations
@@ -117,7 +119,13 @@ class _WarehouseMixin:
     def action_space(self, agent: str) -> spaces.Space:
         return self.action_spaces[agent]
 
-    def _reset_core(self, seed: int | None) -> None:
+    def _reset_core(self, seed: int | None, options: dict[str, Any] | None = None) -> None:
+        misplaced = sorted(set(options or {}) & set(_OPTION_NAMES))
+        if misplaced:
+            raise ConfigError(
+                f"reset(options=...) cannot change warehouse option(s) {', '.join(misplaced)}: "
+                f"they are set at construction, e.g. parallel_env(layout, {misplaced[0]}=...)"
+            )
         if seed is None and self._first_reset:
             seed = self._seed
         self._first_reset = False
@@ -196,7 +204,7 @@ class WarehouseParallelEnv(_WarehouseMixin, ParallelEnv):
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
-        self._reset_core(seed)
+        self._reset_core(seed, options)
         self.agents = self.possible_agents[:]
         return self._observations(), self._agent_infos()
 
@@ -251,7 +259,7 @@ class WarehouseAECEnv(_WarehouseMixin, AECEnv):
         self._masks: np.ndarray | None = None
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> None:
-        self._reset_core(seed)
+        self._reset_core(seed, options)
         self.agents = self.possible_agents[:]
         self.rewards = dict.fromkeys(self.agents, 0.0)
         self._cumulative_rewards = dict.fromkeys(self.agents, 0.0)
