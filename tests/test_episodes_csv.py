@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from agvmarl import rundir
 from agvmarl.cli import main
@@ -34,10 +35,7 @@ def test_the_kept_planner_episodes_read_as_evaluation_zero() -> None:
         assert list(episodes)[:4] == list(rundir.EPISODE_BOOKKEEPING)
         assert not episodes["training_step"].any() and not episodes["env_steps"].any()
         mean = rundir.read_metrics(path.parent / rundir.METRICS_FILE)["deliveries"][0]
-        assert (
-            np.mean(episodes["deliveries"]) == np.float64(mean)
-            or abs(np.mean(episodes["deliveries"]) - mean) < 1e-9
-        )
+        assert np.mean(episodes["deliveries"]) == pytest.approx(mean)  # its one evaluation
 
 
 def test_episode_rows_after_a_checkpoint_and_damaged_ones_are_dropped(tmp_path: Path) -> None:

@@ -43,7 +43,8 @@ def results(results_dir: Path, tmp_path: Path) -> Path:
 
 def test_plot_writes_the_runs_in_marl_evals_layout(results: Path, capsys) -> None:
     assert main(["plot", str(results), "--format", "png", "--final-window", "3"]) == 0
-    assert "18 learner runs: 1 per episode, 17 from the means of metrics.csv" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "18 learner runs: 1 per episode, 17 from the means of metrics.csv" in printed
     data = json.loads((results / "tables/marl_eval.json").read_text())
     assert list(data) == ["agvmarl"]
     tasks = data["agvmarl"]
