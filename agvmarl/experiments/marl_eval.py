@@ -78,7 +78,8 @@ def marl_eval_data(
     """``(data, per_episode, per_evaluation)``: the finished learner runs with evaluations in
     marl-eval's layout, and which of them gave per-episode values and which only means."""
     tasks: dict[str, Any] = {}
-    episodes, means = [], []
+    episodes: list[Run] = []
+    means: list[Run] = []
     for i, run in enumerate(runs):
         if run.is_planner or run.unfinished or not run.n_evals:
             continue

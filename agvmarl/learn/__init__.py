@@ -3,8 +3,9 @@
 Modules: ``config`` (TrainConfig, presets), ``networks`` (agent network), ``mixers``
 (QMIX, VDN), ``buffer`` (episode replay), ``envs`` (the batched API, PettingZoo adapter),
 ``rollout`` (ε-greedy collection, the greedy step), ``policy`` (the greedy policy that
-evaluation plays, loading a run's model), ``learner`` (the loss), ``trainer`` (the loop and
-run directory), ``api`` (``train``, ``TrainedRun``), ``cli`` (``agvmarl train|eval``).
+evaluation plays, a policy over PettingZoo dicts, loading a run's model), ``learner`` (the
+loss), ``trainer`` (the loop and run directory), ``api`` (``train``, ``TrainedRun``),
+``export`` (TorchScript / ONNX files), ``cli`` (``agvmarl train|eval|export``).
 
 The names below are loaded on first use so that ``import agvmarl.learn`` stays cheap.
 """
@@ -15,6 +16,7 @@ import importlib
 from typing import Any
 
 __all__ = [
+    "DictPolicy",
     "LearnedPolicy",
     "TrainConfig",
     "TrainedRun",
@@ -29,6 +31,7 @@ _LAZY = {
     "load_run": "agvmarl.learn.api",
     "load_learned_policy": "agvmarl.learn.policy",
     "LearnedPolicy": "agvmarl.learn.policy",
+    "DictPolicy": "agvmarl.learn.policy",
     "TrainConfig": "agvmarl.learn.config",
 }
 
