@@ -557,8 +557,9 @@ class Trainer:
         self._main_cpu_start = time.thread_time()
         try:
             rundir.write_config(self.out, to_mapping(self.cfg))
-            # TensorBoard hides a resumed run's events from the purge step on: those logged
-            # after its checkpoint (at this training step and these environment steps).
+            # A resumed run: TensorBoard hides what the stopped attempt logged after the
+            # checkpoint, from one past its training step (its environment steps for the
+            # second writer) on; the evaluation made at the checkpoint stays.
             resumed = self.checkpoint_step is not None
             self.writer = _tensorboard(self.files.tensorboard, self.step + 1 if resumed else None)
             self.env_steps_writer = _tensorboard(
