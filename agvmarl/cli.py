@@ -33,6 +33,7 @@ OPTIONAL_MODULES: dict[str, tuple[str, str]] = {
     "PIL": ("pillow", "experiments"),
     "ray": ("ray", "ray"),
     "rware": ("rware", "bench"),
+    "onnx": ("onnx", "export"),
 }
 
 

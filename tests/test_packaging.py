@@ -47,8 +47,10 @@ def test_the_cli_knows_every_extras_modules() -> None:
     by_extra: dict[str, set[str]] = {}
     for distribution, extra in OPTIONAL_MODULES.values():
         by_extra.setdefault(extra, set()).add(distribution)
-    assert by_extra == {e: extras[e] for e in ("learn", "experiments", "ray", "bench")}
-    assert extras["all"] == extras["learn"] | extras["experiments"] | extras["ray"]
+    features = set(extras) - {"all", "dev"}  # the extras a user picks one by one
+    assert by_extra == {e: extras[e] for e in features}
+    # `all` is every feature but the benchmark's rware (no agvmarl command uses it).
+    assert extras["all"] == set().union(*(extras[e] for e in features - {"bench"}))
     assert extras["all"] <= extras["dev"]
     base = {Requirement(line).name for line in PROJECT["project"]["dependencies"]}
     assert base == {"numpy", "gymnasium", "pettingzoo", "pyyaml"}

@@ -138,9 +138,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "collect",
         help="copy the small files of finished runs into a results folder (e.g. docs/results)",
-        description="Copy config.yaml, metrics.csv and status.json (no checkpoints) of every "
-        "finished run under SOURCE into DEST/runs/<layout>/<algo>/seed<k>/, so a grid can be "
-        "completed over several sittings and its figures rebuilt from DEST alone.",
+        description="Copy config.yaml, metrics.csv, status.json and episodes.csv (no "
+        "checkpoints) of every finished run under SOURCE into DEST/runs/<layout>/<algo>/seed<k>/, "
+        "so a grid can be completed over several sittings and its figures rebuilt from DEST "
+        "alone.",
     )
     p.add_argument("source", help="results directory with run directories below it")
     p.add_argument("dest", help="results directory to copy into")
@@ -375,6 +376,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     html_path, md_path = write_report(out)  # also draws the curves and tables
     print(f"wrote {out / 'figures'}/curves_*, {out / 'tables'}/final.*")
     print(f"wrote {html_path}\nwrote {md_path}")
+    _write_marl_eval(out, 5)  # the report's final window
     return status
 
 
@@ -398,7 +400,22 @@ def cmd_plot(args: argparse.Namespace) -> int:
         reference=_reference(args),
     ):
         print(f"wrote {path}")
+    _write_marl_eval(Path(args.results), args.final_window)
     return 0
+
+
+def _write_marl_eval(results: Path, final_window: int) -> None:
+    """``RESULTS/tables/marl_eval.json`` (:mod:`agvmarl.experiments.marl_eval`), saying which
+    runs gave only per-evaluation means."""
+    from agvmarl.experiments.marl_eval import write_marl_eval
+    from agvmarl.experiments.runs import find_runs
+
+    path, episodes, means = write_marl_eval(find_runs(results), results / "tables", final_window)
+    print(
+        f"wrote {path} (marl-eval raw data of {len(episodes) + len(means)} learner runs: "
+        f"{len(episodes)} per episode, {len(means)} from the means of metrics.csv, having no "
+        "episodes.csv)"
+    )
 
 
 def _sources(args: argparse.Namespace, run_specs: list[str]) -> list:
