@@ -386,8 +386,22 @@ class EpisodeBuffer:
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, Any]:
+        """The buffer as arrays and plain data (what a checkpoint holds): the episodes'
+        ``lengths`` ``(E,)``, each block's field ``kinds`` and payload ``sizes`` ``(blocks,
+        fields)`` in ring order, and their ``payload``, concatenated ``(bytes,)`` uint8."""
+        blocks = [blk for record in self.episodes for blk in record["blocks"]]
         return {
-            "episodes": self.episodes,
+            "block": self.block,
+            "lengths": np.array([r["length"] for r in self.episodes], dtype=np.int64),
+            "kinds": np.array(
+                [[blk[f][0] for f in _FIELDS] for blk in blocks], dtype=np.int8
+            ).reshape(-1, len(_FIELDS)),
+            "sizes": np.array(
+                [[len(blk[f][1]) for f in _FIELDS] for blk in blocks], dtype=np.int64
+            ).reshape(-1, len(_FIELDS)),
+            "payload": np.frombuffer(
+                bytearray().join(blk[f][1] for blk in blocks for f in _FIELDS), dtype=np.uint8
+            ),
             "start": self.start,
             "added": self.added,
             "nbytes": self._nbytes,
@@ -395,7 +409,102 @@ class EpisodeBuffer:
         }
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
-        self.episodes = list(d["episodes"])
+        """Restore :meth:`state_dict`; ValueError if it does not describe this buffer's
+        blocks (another ``block``, sizes that do not add up)."""
+        if int(d["block"]) != self.block:
+            raise ValueError(f"the saved buffer has blocks of {d['block']} steps, not {self.block}")
+        lengths = np.asarray(d["lengths"], dtype=np.int64)
+        kinds, sizes = np.asarray(d["kinds"]), np.asarray(d["sizes"])
+        payload = np.ascontiguousarray(d["payload"], dtype=np.uint8)
+        per_episode = -(-(lengths + 1) // self.block)
+        F = len(_FIELDS)
+        if (
+            lengths.ndim != 1
+            or len(lengths) > self.capacity
+            or (lengths < 0).any()
+            or kinds.shape != (int(per_episode.sum()), F)
+            or sizes.shape != kinds.shape
+            or (sizes < 0).any()
+            or payload.ndim != 1
+            or int(sizes.sum()) != payload.size
+        ):
+            raise ValueError("the saved replay buffer's arrays do not fit together")
+        view, offset, row = memoryview(payload), 0, 0
+        episodes = []
+        for T, n_blocks in zip(lengths.tolist(), per_episode.tolist(), strict=True):
+            blocks = []
+            for _ in range(n_blocks):
+                blk = {}
+                for f, kind, size in zip(_FIELDS, kinds[row].tolist(), sizes[row].tolist()):
+                    blk[f] = (kind, bytes(view[offset : offset + size]))
+                    offset += size
+                blocks.append(blk)
+                row += 1
+            nbytes = sum(len(p) for blk in blocks for _, p in blk.values())
+            episodes.append({"length": T, "blocks": blocks, "nbytes": nbytes})
+        self.episodes = episodes
         self.start, self.added, self._nbytes = int(d["start"]), int(d["added"]), int(d["nbytes"])
         for k, c in self.codecs.items():
             c.load_state_dict(d["codecs"][k])
+
+    # ------------------------------------------------------------------ sizes
+    # zlib's ratio on the warehouse's stored blocks is ~9 (small layout); a safe lower bound.
+    ASSUMED_ZLIB_RATIO = 4
+
+    @classmethod
+    def estimate_bytes(
+        cls,
+        capacity: int,
+        n_agents: int,
+        n_actions: int,
+        obs_shape: tuple[int, ...],
+        state_shape: tuple[int, ...],
+        steps: int,
+        compression: int,
+    ) -> int:
+        """About the bytes of a full buffer of ``capacity`` episodes of ``steps`` steps,
+        before any is stored: palette codes (1 byte) for observations and rewards, float16
+        for the state, bits for masks, divided by :data:`ASSUMED_ZLIB_RATIO` when blocks are
+        compressed. For refusing sizes that cannot fit, not a bound: ``nbytes`` is the truth."""
+        N, A = n_agents, n_actions
+        per_step = (
+            N * int(np.prod(obs_shape))
+            + 2 * int(np.prod(state_shape))
+            + (N * A + 7) // 8
+            + N * (1 if A <= 256 else 4)  # actions
+            + N
+            + 1  # rewards
+            + 1  # terminated (a bit), rounded up
+        )
+        raw = capacity * steps * per_step
+        return raw // cls.ASSUMED_ZLIB_RATIO if compression else raw
+
+
+def episode_step_bytes(
+    n_agents: int, n_actions: int, obs_shape: tuple[int, ...], state_shape: tuple[int, ...]
+) -> int:
+    """Bytes of one step of one environment in :class:`Episodes` (float32 observations and
+    state, bool masks, int64 actions, float32 rewards)."""
+    N = n_agents
+    obs, state = int(np.prod(obs_shape)), int(np.prod(state_shape))
+    return 4 * N * obs + 4 * state + N * n_actions + 8 * N + 4 * N + 4 + 1
+
+
+def chunk_bytes(
+    batch_size: int,
+    chunk_len: int,
+    burn_in: int,
+    n_agents: int,
+    n_actions: int,
+    obs_shape: tuple[int, ...],
+    state_shape: tuple[int, ...],
+) -> int:
+    """Bytes of the :class:`Chunks` that :meth:`EpisodeBuffer.sample` returns."""
+    S, L, N = batch_size, chunk_len, n_agents
+    W = burn_in + L + 1
+    obs, state = int(np.prod(obs_shape)), int(np.prod(state_shape))
+    return S * (
+        W * (4 * N * obs + 1)
+        + (L + 1) * (4 * state + N * n_actions)
+        + L * (8 * N + 4 * N + 4 + 1 + 1)
+    )

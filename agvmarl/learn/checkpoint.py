@@ -7,7 +7,19 @@ A run keeps two files in ``RUN/checkpoints/`` (:mod:`agvmarl.rundir`):
 * ``last.pt``: everything to continue training exactly (networks, targets, optimiser,
   replay buffer, environments, random generators, counters).
 
-Each has a sidecar ``<name>.sha256`` with its SHA-256, written with it and checked by
+Both hold only tensors and plain data (dicts, lists, tuples, str, bytes, numbers, None) and
+are loaded with torch's ``weights_only`` unpickler, which constructs nothing else: a
+checkpoint from elsewhere cannot run code. NumPy arrays, which that unpickler refuses, are
+stored as ``{"__ndarray__": dtype, "shape": [...], "data": uint8 tensor}`` (:func:`to_plain`) and
+come back as arrays of the same dtype and bytes (:func:`from_plain`). A file that holds
+other objects is refused, naming them, without being unpickled.
+
+Format versions: 1 stored the simulator pickled in ``last.pt`` (which needed the full
+unpickler); 2 (:data:`FORMAT_VERSION`) stores it as arrays. ``model.pt`` did not change, so
+a version-1 ``model.pt`` still loads (eval, heat maps); a version-1 ``last.pt`` is refused
+with a message saying the format changed.
+
+Each file has a sidecar ``<name>.sha256`` with its SHA-256, written with it and checked by
 :func:`load`, so a damaged file (a flipped byte, an incomplete copy) is refused instead of
 loading silently. A file without a sidecar (runs from before digests) is loaded unchecked.
 """
@@ -17,18 +29,26 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
-from collections.abc import Sequence
+import pickle
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import IO, Any, cast
 
+import numpy as np
 import torch
 
 from agvmarl import rundir
 from agvmarl.errors import CheckpointError, ConfigError
 from agvmarl.learn.config import check_device
 
-FORMAT_VERSION = 1
+# The version written; 2: last.pt holds only tensors and plain data (1: a pickled simulator).
+FORMAT_VERSION = 2
+# The versions a model.pt may have (its contents were weights_only-safe from the start).
+MODEL_FORMATS = (1, 2)
+# The versions of last.pt that --resume reads.
+RESUME_FORMATS = (2,)
 DIGEST_SUFFIX = ".sha256"
+_NDARRAY = "__ndarray__"  # the key marking an encoded NumPy array (to_plain)
 
 
 class CheckpointWriteError(CheckpointError):
@@ -70,6 +90,46 @@ def _os_reason(exc: BaseException) -> str:
     return (str(exc).splitlines() or [type(exc).__name__])[0]
 
 
+def to_plain(obj: Any) -> Any:
+    """``obj`` with every NumPy array and scalar, inside dicts, lists and tuples, replaced by
+    ``{"__ndarray__": dtype, "shape": [...], "data": its bytes as a uint8 tensor}`` (a
+    scalar has ``"shape": None``), which torch's ``weights_only`` unpickler accepts; exact
+    for every dtype (uint64 seeds included). Object arrays raise TypeError: they cannot be
+    stored safely."""
+    if isinstance(obj, np.ndarray | np.generic):
+        array = np.ascontiguousarray(obj)
+        if not array.flags.writeable:  # torch shares the memory and wants it writable
+            array = array.copy()
+        if array.dtype.hasobject:
+            raise TypeError("an object array cannot be stored in a checkpoint")
+        shape = None if isinstance(obj, np.generic) else list(array.shape)
+        data = torch.from_numpy(array.reshape(-1).view(np.uint8))  # no copy
+        return {_NDARRAY: array.dtype.str, "shape": shape, "data": data}
+    if isinstance(obj, dict):
+        return {key: to_plain(value) for key, value in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(to_plain(value) for value in obj)
+    return obj
+
+
+def from_plain(obj: Any) -> Any:
+    """The inverse of :func:`to_plain`: encoded arrays become (writable) arrays again;
+    ValueError for an encoding that does not describe one."""
+    if isinstance(obj, dict):
+        if _NDARRAY in obj:
+            dtype, shape, data = np.dtype(obj[_NDARRAY]), obj["shape"], obj["data"]
+            if dtype.hasobject:
+                raise ValueError("an object array in a checkpoint")
+            if not (torch.is_tensor(data) and data.dtype == torch.uint8 and data.dim() == 1):
+                raise ValueError("an array's data is not a uint8 tensor")
+            array = data.cpu().numpy().view(dtype)  # map_location may have moved it
+            return array[0] if shape is None else array.reshape(shape).copy()
+        return {key: from_plain(value) for key, value in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(from_plain(value) for value in obj)
+    return obj
+
+
 def save(obj: dict[str, Any], path: Path) -> None:
     """Write one checkpoint atomically (see :func:`save_together`)."""
     save_together([(obj, path)])
@@ -94,7 +154,8 @@ def save_together(items: Sequence[tuple[dict[str, Any], Path]]) -> None:
             with tmp.open("wb") as fh:
                 out = _HashingFile(fh)
                 # torch.save only writes (and flushes) the stream it is given.
-                torch.save({"format_version": FORMAT_VERSION, **obj}, cast(IO[bytes], out))
+                data = {"format_version": FORMAT_VERSION, **to_plain(obj)}
+                torch.save(data, cast(IO[bytes], out))
                 fh.flush()
                 os.fsync(fh.fileno())  # on disk before the rename makes it the checkpoint
             written.append((path, tmp, out.sha.hexdigest()))
@@ -171,13 +232,17 @@ def resolve_device(name: str | torch.device) -> torch.device:
 
 
 def load(
-    path: str | Path, device: str | torch.device = "cpu", weights_only: bool = True
+    path: str | Path,
+    device: str | torch.device = "cpu",
+    weights_only: bool = True,
+    formats: Collection[int] = MODEL_FORMATS,
 ) -> dict[str, Any]:
-    """Load a checkpoint written by :func:`save`.
+    """Load a checkpoint written by :func:`save`, of one of the format versions ``formats``
+    (:data:`RESUME_FORMATS` for ``last.pt``), NumPy arrays decoded (:func:`from_plain`).
 
-    ``weights_only`` (the default, for ``model.pt``) unpickles only tensors and plain
-    containers, so a model file from elsewhere cannot run code; ``last.pt`` holds the
-    environments and random generators and needs the full unpickler (your own runs only).
+    Only tensors and plain data are unpickled: a file that holds other objects is refused
+    (CheckpointError naming them), never executed. ``weights_only=False`` is the full
+    unpickler, for files of your own only; agvmarl never uses it.
     """
     path = Path(path)
     device = resolve_device(device)  # a bad device is not the checkpoint's fault
@@ -186,15 +251,52 @@ def load(
     verify(path)
     try:
         obj = torch.load(path, map_location=device, weights_only=weights_only)
-    except Exception as exc:  # truncated, not a torch file, unpickling error, ...
+    except pickle.UnpicklingError:
+        raise _refusal(path) from None
+    except Exception as exc:  # truncated, not a torch file, ...
         raise CheckpointError(
             f"{path}: corrupted or unreadable checkpoint ({type(exc).__name__})"
         ) from None
-    if not isinstance(obj, dict) or obj.get("format_version") != FORMAT_VERSION:
+    version = obj.get("format_version") if isinstance(obj, dict) else None
+    if version not in formats:
+        if isinstance(version, int) and version in MODEL_FORMATS:
+            raise _old_format(path, version)
         raise CheckpointError(
-            f"{path}: not an agvmarl learner checkpoint (format version {FORMAT_VERSION} expected)"
+            f"{path}: not an agvmarl learner checkpoint (format version "
+            f"{' or '.join(map(str, formats))} expected)"
         )
-    return obj
+    try:
+        return cast(dict[str, Any], from_plain(obj))
+    except (ValueError, TypeError, KeyError) as exc:
+        raise CheckpointError(f"{path}: corrupted checkpoint (a bad array: {exc})") from None
+
+
+def _old_format(path: Path, version: object) -> CheckpointError:
+    return CheckpointError(
+        f"{path}: a checkpoint of the old format (version {version}, which stored the "
+        f"simulator as a pickle); this agvmarl resumes only format "
+        f"{' or '.join(map(str, RESUME_FORMATS))}, loaded without unpickling code: start the "
+        "run again in a new --out (its model.pt still loads for eval and heat maps)"
+    )
+
+
+def _refusal(path: Path) -> CheckpointError:
+    """Why torch's weights_only unpickler refused ``path``: the objects it holds, listed
+    without unpickling them. NumPy's only: a ``last.pt`` of format 1 (its arrays)."""
+    try:
+        names = sorted(torch.serialization.get_unsafe_globals_in_checkpoint(path))
+    except Exception:
+        names = []
+    if not names:  # not what it holds, but how it is written
+        return CheckpointError(f"{path}: corrupted or unreadable checkpoint (UnpicklingError)")
+    if all(name.split(".")[0] == "numpy" for name in names):
+        return _old_format(path, 1)
+    shown = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+    return CheckpointError(
+        f"{path}: unreadable as a checkpoint: it holds Python objects ({shown}) whose "
+        "unpickling could run code, and agvmarl loads only tensors and plain data; it is not "
+        "a checkpoint agvmarl wrote (it was not unpickled)"
+    )
 
 
 def load_into(module: torch.nn.Module, state: Any, path: Path, what: str) -> None:

@@ -130,16 +130,12 @@ class Collector:
         return episodes
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue exactly, including the environments when they
-        can be pickled (our warehouse can)."""
-        import pickle
-
-        try:
-            env_blob: bytes | None = pickle.dumps(self.env)
-        except Exception:  # a PettingZoo env that cannot be pickled: restart its episodes
-            env_blob = None
+        """Everything needed to continue exactly, as tensors, arrays and plain data: the
+        environments too when they can say their state as such (``env.state_dict()``, as
+        our warehouse does), else None (a PettingZoo env: its episodes restart on load)."""
+        state_dict = getattr(self.env, "state_dict", None)
         return {
-            "env": env_blob,
+            "env": state_dict() if callable(state_dict) else None,
             "hidden": self.hidden.cpu(),
             "active": self.active,
             "length": self.length,
@@ -155,19 +151,18 @@ class Collector:
 
     def load_state_dict(self, d: dict[str, Any]) -> bool:
         """Restore; returns False when the environments could not be restored (their
-        episodes restart, so the continuation is not bit-identical)."""
-        import pickle
-
+        episodes restart from fresh resets, so the continuation is not bit-identical)."""
         self.rng.bit_generator.state = d["rng"]
         self.env_steps, self.sim_time = int(d["env_steps"]), float(d["sim_time"])
         self.sim_cpu = float(d.get("sim_cpu", 0.0))
         self.act_time, self.returns = float(d["act_time"]), list(d["returns"])
         self.episodes_started = int(d["episodes_started"])
-        if d["env"] is None:
+        if d["env"] is None or not callable(getattr(self.env, "load_state_dict", None)):
             self.episodes_started -= self.env.num_envs
             self._start()
             return False
-        self.env = pickle.loads(d["env"])
+        self.env.load_state_dict(d["env"])
         self.hidden = d["hidden"].to(self.device)
-        self.active, self.length, self.steps = d["active"], d["length"], d["steps"]
+        self.active, self.length = np.asarray(d["active"]), np.asarray(d["length"])
+        self.steps = {key: list(rows) for key, rows in d["steps"].items()}
         return True

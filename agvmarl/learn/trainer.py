@@ -12,7 +12,9 @@ the networks; ``last.pt``, everything, for ``--resume``).
 
 Ctrl-C (SIGINT) finishes the current training step, saves ``last.pt`` and marks the run
 interrupted; resuming continues exactly where it stopped (same results as a run that was
-never interrupted, for environments that can be pickled, like ours).
+never interrupted) for our warehouse, whose state ``last.pt`` holds as arrays. A PettingZoo
+env's state cannot be stored so: its episodes in progress restart from fresh resets
+(``exact_resume`` false in ``status.json``).
 
 Nothing is lost, nothing mixed up (docs/learners.md, "Checkpoints and resuming"):
 
@@ -397,7 +399,7 @@ class Trainer:
 
     def _load(self) -> None:
         path = self.files.last
-        d = ckpt.load(path, self.device, weights_only=False)
+        d = ckpt.load(path, self.device, formats=ckpt.RESUME_FORMATS)  # tensors, plain data
         if d.get("shapes") != self.shapes:
             raise CheckpointError(
                 f"{path}: environment sizes {d.get('shapes')} differ from {self.shapes}"
@@ -413,7 +415,12 @@ class Trainer:
                 f"{path}: does not match the configuration "
                 f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]})"
             ) from None
-        self.env = self.collector.env
+        if not self.exact_resume:
+            _warn(
+                f"{path}: the episodes in progress restart from fresh resets (a PettingZoo "
+                "env's state is not stored in checkpoints): the run goes on, but not as it "
+                "would have without the stop"
+            )
         # A resume may change how the optimiser steps (agvmarl.learn.cli.RESUME_MAY_CHANGE):
         # the config's values win over the ones saved with the optimiser's state.
         for group in self.learner.optimizer.param_groups:

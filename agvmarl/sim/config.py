@@ -8,6 +8,7 @@ from typing import Any, ClassVar, Literal
 
 from agvmarl.config import from_mapping, nest, opt, parse_override
 from agvmarl.errors import ConfigError
+from agvmarl.limits import MAX_STEPS, check_at_most
 from agvmarl.sim.observe import OBSERVATIONS, STATES
 from agvmarl.sim.rewards import REWARDS
 
@@ -74,6 +75,7 @@ class WarehouseConfig:
             raise ConfigError(f"pick_steps must be >= 0, got {self.pick_steps}")
         if self.max_steps < 1:
             raise ConfigError(f"max_steps must be >= 1, got {self.max_steps}")
+        check_at_most(self.max_steps, MAX_STEPS, "max_steps", "agvmarl.limits.MAX_STEPS")
         if self.state_size < 1:
             raise ConfigError(f"state_size must be >= 1, got {self.state_size}")
         if self.view_size < 1 or self.view_size % 2 == 0:

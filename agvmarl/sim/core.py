@@ -24,14 +24,16 @@ whether it runs alone or in a batch of any size.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from agvmarl.config import MAX_SEED, check_count, is_integer
+from agvmarl.config import MAX_SEED, check_count, is_integer, to_mapping
 from agvmarl.errors import ConfigError, LayoutError
+from agvmarl.limits import check_memory
 from agvmarl.sim import masks, tasks
 from agvmarl.sim.config import WarehouseConfig, as_warehouse_config
 from agvmarl.sim.grid import (
@@ -47,7 +49,9 @@ from agvmarl.sim.grid import (
     STOP,
     Grid,
     TargetDistances,
+    padded_side,
     row_offsets,
+    table_bytes,
 )
 from agvmarl.sim.layout import Layout, load_layout
 from agvmarl.sim.metrics import SCALAR_METRICS, EpisodeMetrics, count_collisions
@@ -82,6 +86,7 @@ __all__ = [
     "WAITING",
     "StepResult",
     "WarehouseBatch",
+    "memory_estimate",
 ]
 
 
@@ -102,6 +107,34 @@ class StepResult:
     overridden: np.ndarray
     terminated: np.ndarray
     truncated: np.ndarray
+
+
+def memory_estimate(layout: Layout, num_envs: int, config: WarehouseConfig) -> dict[str, int]:
+    """Estimated bytes of a :class:`WarehouseBatch` of ``num_envs`` warehouses of ``layout``,
+    by part, before building it. The distance tables are filled on first use and counted at
+    full size (one row per target: storage cell, entrance, charging cell), as a long run
+    fills them."""
+    H, W = layout.rows, layout.cols
+    cells1 = H * W + 1
+    T = int(layout.storage_cells.size + layout.pse_cells.size + layout.charger_cells.size)
+    n_agents = config.n_agents if config.n_agents is not None else layout.n_chargers
+    v = config.view_size
+    P = padded_side(H, W, v) ** 2
+    view = OBSERVATIONS[config.observation]
+    measures = dict.fromkeys((view.distance, REWARDS[config.reward].distance))
+    planes = {name: DISTANCES[name].table_bytes(T, P) for name in measures}
+    parts = table_bytes(H, W, T, layout.n_stations, v)
+    parts["distance planes"] = sum(planes.values())
+    # The local view keeps its distance planes rotated for the 4 headings, and 8 "could
+    # stand here" planes per environment (agvmarl.sim.observe.LocalView).
+    parts["observation planes"] = 4 * planes[view.distance] + num_envs * 8 * P * 4
+    obs_floats = getattr(view, "channels", 2) * v * v
+    state_floats = STATES[config.state].channels * config.state_size**2
+    # Per environment: 3 flags and 3 int64 per cell (visits, occupancy, a mask's scratch),
+    # ~20 int64 per AGV, and one observations() and state() output.
+    per_env = 27 * cells1 + 160 * n_agents + 4 * (n_agents * obs_floats + state_floats)
+    parts["environments"] = num_envs * per_env
+    return parts
 
 
 class WarehouseBatch:
@@ -136,6 +169,13 @@ class WarehouseBatch:
                 f"layout is {lay.rows}x{lay.cols}, larger than the "
                 f"{base.state_size}x{base.state_size} state grid (set state_size)",
             )
+        # Before the tables are built: a layout or batch that would not fit is refused at once.
+        check_memory(
+            memory_estimate(lay, B, base),
+            f"{B} warehouse(s) of layout {lay.name} ({lay.rows}x{lay.cols} cells)",
+            "use fewer environments or a smaller layout (its tables grow with its cells times "
+            "its targets: storage cells, entrances and charging cells)",
+        )
         self.n_actions = N_ACTIONS
         self.capacity = (
             base.station_capacity if base.station_capacity is not None else -(-N // lay.n_stations)
@@ -202,6 +242,99 @@ class WarehouseBatch:
         state = self.__dict__.copy()
         state["_moves_cache"] = None  # rebuilt on demand (and it holds views of the state)
         return state
+
+    # ------------------------------------------------------------------ saving the state
+    # The dynamic state, which is all a checkpoint needs: everything else is the layout's
+    # and the options' (rebuilt by the constructor) or a cache.
+    _STATE_ARRAYS = (
+        "pos",
+        "heading",
+        "status",
+        "target",
+        "loaded",
+        "station",
+        "pick_timer",
+        "shelf",
+        "requested",
+        "reserved",
+        "open_tasks",
+        "order",
+        "t",
+        "episode",
+        "seeds",
+        "visits",
+    )
+
+    def layout_digest(self) -> str:
+        """SHA-256 of the layout's cells (its shape and codes), to recognise it again."""
+        codes = np.ascontiguousarray(self.layout.codes, dtype=np.uint8)
+        head = f"{codes.shape[0]}x{codes.shape[1]}:".encode()
+        return hashlib.sha256(head + codes.tobytes()).hexdigest()
+
+    def state_dict(self) -> dict[str, np.ndarray | int | float | str | list | dict]:
+        """The dynamic state as arrays and plain data (no objects to unpickle): what
+        :meth:`load_state_dict` needs to continue exactly, in a batch built with the same
+        layout, ``num_envs`` and options (those are recorded to be checked, not restored)."""
+        return {
+            "num_envs": self.num_envs,
+            "n_agents": self.n_agents,
+            "layout_sha256": self.layout_digest(),
+            "config": to_mapping(self.config),
+            "arrays": {name: getattr(self, name).copy() for name in self._STATE_ARRAYS},
+            "metric_sums": {k: v.copy() for k, v in self.metrics.sums.items()},
+            "leg_start": self.metrics.leg_start.copy(),
+            "leg_optimal": self.metrics.leg_optimal.copy(),
+            "explore_rng": self._explore_rng.bit_generator.state,
+            "seeded": bool(getattr(self, "_seeded", False)),
+        }
+
+    def load_state_dict(self, d: Mapping[str, Any]) -> None:
+        """Continue from :meth:`state_dict` of a batch of the same layout, size and options;
+        ValueError naming what differs (nothing is changed then)."""
+        for key, mine in (
+            ("num_envs", self.num_envs),
+            ("n_agents", self.n_agents),
+            ("layout_sha256", self.layout_digest()),
+            ("config", to_mapping(self.config)),
+        ):
+            if d.get(key) != mine:
+                raise ValueError(f"the saved warehouse's {key} is {d.get(key)!r}, not {mine!r}")
+        own = {name: getattr(self, name) for name in self._STATE_ARRAYS}
+        own.update({f"metric_sums.{k}": v for k, v in self.metrics.sums.items()})
+        own.update(leg_start=self.metrics.leg_start, leg_optimal=self.metrics.leg_optimal)
+        saved = {
+            **dict(d["arrays"]),
+            **{f"metric_sums.{k}": v for k, v in dict(d["metric_sums"]).items()},
+            "leg_start": d["leg_start"],
+            "leg_optimal": d["leg_optimal"],
+        }
+        if set(saved) != set(own):
+            raise ValueError(f"the saved warehouse state has the arrays {sorted(saved)}")
+        for name, array in own.items():  # all checked before anything changes
+            value = saved[name]
+            if not isinstance(value, np.ndarray) or (value.shape, value.dtype) != (
+                array.shape,
+                array.dtype,
+            ):
+                raise ValueError(
+                    f"the saved warehouse's {name} is not a {array.dtype} array of shape "
+                    f"{array.shape}"
+                )
+        rng = np.random.default_rng()
+        rng.bit_generator.state = d["explore_rng"]
+        for name, array in own.items():
+            array[...] = saved[name]
+        self._explore_rng = rng
+        self._seeded = bool(d["seeded"])
+        self.rank = np.argsort(self.order, axis=1)
+        # Derived state: rebuilt from the arrays, as after a reset or a step.
+        self._occ.fill(-1)
+        self._occ_set = np.zeros(0, dtype=np.int64)
+        self.observer.reset(self)  # its incremental planes follow from positions and shelves
+        self._refresh_distances()
+        self._chosen = None
+        self._version += 1
+        self._moves_cache = None
 
     def occupancy(self) -> np.ndarray:
         """``(B, cells+1)`` index of the AGV on each cell, -1 if none (rebuilt from ``pos``;

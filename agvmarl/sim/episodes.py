@@ -19,6 +19,7 @@ import numpy as np
 
 from agvmarl.config import check_count
 from agvmarl.errors import ConfigError
+from agvmarl.limits import MAX_EPISODES, check_at_most
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.core import N_ACTIONS, SCALAR_METRICS, WarehouseBatch
 from agvmarl.sim.layout import Layout
@@ -96,7 +97,8 @@ def evaluate(
     record: bool = False,
     max_steps: int | None = None,
 ) -> EvalResult:
-    """Play ``episodes`` full episodes of ``policy`` as one batch, one per environment.
+    """Play ``episodes`` full episodes of ``policy`` as one batch, one per environment
+    (at most :data:`agvmarl.limits.MAX_EPISODES`).
 
     Args:
         policy: a :class:`Policy` (``make_planner(name)``, a run's policy, ``RandomPolicy()``).
@@ -116,6 +118,11 @@ def evaluate(
             f"load_policy(run), RandomPolicy()), got {type(policy).__name__}"
         )
     episodes = check_count(episodes, "episodes")
+    # One environment per episode, all at once: refused here, before they are built (the
+    # warehouse also checks the batch's memory).
+    check_at_most(
+        episodes, MAX_EPISODES, "episodes", "agvmarl.limits.MAX_EPISODES: they run as one batch"
+    )
     if isinstance(env, str | Layout):
         batch = WarehouseBatch(env, num_envs=episodes, config=config)
     elif config is not None:

@@ -86,6 +86,28 @@ def breadth_first(
     return dist
 
 
+def padded_side(rows: int, cols: int, view_size: int) -> int:
+    """Side of the square padded grid of :class:`Grid` (every ``view_size`` window inside)."""
+    return max(rows, cols) + 2 * (view_size // 2)
+
+
+def table_bytes(
+    rows: int, cols: int, n_targets: int, n_stations: int, view_size: int
+) -> dict[str, int]:
+    """Bytes of a :class:`Grid`'s tables for a layout of these sizes, before building it:
+    ``{"grid tables": ..., "shortest paths": ...}``. The shortest-path table is counted at
+    full size, ``2 x targets x (cells+1)`` int32: it fills as AGVs get new targets."""
+    cells1 = rows * cols + 1
+    S = padded_side(rows, cols, view_size)
+    # Per cell: row, col, padded index, target slot, 5 neighbours and 4 x 5 action
+    # destinations (int64), 3 flags; per padded cell one float32; the nearest entrances.
+    per_cell = 8 * (2 + 1 + 1 + 5 + 20) + 3
+    return {
+        "grid tables": cells1 * per_cell + 4 * S * S + 8 * n_stations * cells1,
+        "shortest paths": 2 * n_targets * cells1 * 4,
+    }
+
+
 class LayoutCells(Protocol):
     """What :class:`Grid` reads of a :class:`~agvmarl.sim.layout.Layout` (this module sits
     below layout.py, whose validation uses :func:`breadth_first`)."""
@@ -155,7 +177,7 @@ class Grid:
         self.charger_cells = lay.charger_cells
         self.norm = float(H + W - 2) if H + W > 2 else 1.0
         self.pad = p = view_size // 2
-        self.padded_side = S = max(H, W) + 2 * p
+        self.padded_side = S = padded_side(H, W, view_size)
         self.padded_cells = S * S
         r, c = np.divmod(np.arange(HW), W)
         self.padded_index = np.append((r + p) * S + (c + p), 0)  # sentinel unused
@@ -251,6 +273,11 @@ class TargetDistances:
     def max_value(self) -> float:
         """The largest value a plane can hold (for observation spaces)."""
         return 1.0
+
+    @classmethod
+    def table_bytes(cls, n_targets: int, padded_cells: int) -> int:
+        """Bytes of ``values`` for a grid of these sizes (before building one)."""
+        return (1 + (2 if cls.by_load else 1) * n_targets) * padded_cells * 4
 
     def update(self, target: np.ndarray, loaded: np.ndarray) -> None:
         """Set ``rows`` for targets ``(B, N)`` (-1 = none) and load states ``(B, N)``."""

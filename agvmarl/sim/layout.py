@@ -20,6 +20,7 @@ import numpy as np
 
 from agvmarl.config import check_seed, is_integer
 from agvmarl.errors import ConfigError, LayoutError
+from agvmarl.limits import MAX_LAYOUT_BYTES, MAX_LAYOUT_CELLS
 from agvmarl.sim.grid import DIRECTIONS as DIRECTIONS  # re-exported: its old home
 from agvmarl.sim.grid import breadth_first, neighbour_table
 
@@ -113,6 +114,12 @@ def parse_layout(text: str, name: str = "<string>") -> Layout:
     width = len(lines[0])
     if width == 0:
         raise LayoutError(name, "first row is empty", row=1)
+    if len(lines) * width > MAX_LAYOUT_CELLS:  # before the per-cell checks, which take a while
+        raise LayoutError(
+            name,
+            f"{len(lines)} x {width} cells; a layout may have at most {MAX_LAYOUT_CELLS:_} "
+            "(agvmarl.limits.MAX_LAYOUT_CELLS)",
+        )
     for r, line in enumerate(lines):
         if len(line) != width:
             raise LayoutError(
@@ -256,15 +263,18 @@ def load_layout(spec: str | Path | Layout) -> Layout:
             f"({', '.join(BUILTIN_LAYOUTS)}) and no file of that name",
         )
     try:
+        size = path.stat().st_size
+        if size > MAX_LAYOUT_BYTES:  # refused before reading: a 4 MB file parses for minutes
+            raise LayoutError(
+                text_spec,
+                f"{size:_} bytes; a layout file may have at most {MAX_LAYOUT_BYTES:_} "
+                f"(agvmarl.limits.MAX_LAYOUT_BYTES: {MAX_LAYOUT_CELLS:_} cells and their "
+                "line ends)",
+            )
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise LayoutError(text_spec, f"cannot read layout file: {exc}") from exc
     return parse_layout(text, name=text_spec)
-
-
-# Generated layouts stay below this many cells (a 1000 x 1000 warehouse), so a typo in a
-# parameter cannot ask for terabytes.
-MAX_GENERATED_CELLS = 1_000_000
 
 
 def generate_layout(
@@ -318,9 +328,10 @@ def generate_layout(
     # Charger rows (as many as the chargers need), an aisle, blocks + aisles, PSE row, wall row.
     charger_rows = -(-chargers // cols)
     rows = charger_rows + block_rows * (block_height + 1) + 2
-    if rows * cols > MAX_GENERATED_CELLS:
+    # Checked before building anything, so a typo in a parameter cannot ask for terabytes.
+    if rows * cols > MAX_LAYOUT_CELLS:
         raise LayoutError(
-            "<generated>", f"{rows} x {cols} cells; at most {MAX_GENERATED_CELLS} are generated"
+            "<generated>", f"{rows} x {cols} cells; at most {MAX_LAYOUT_CELLS} are generated"
         )
     if 2 * stations > cols:
         raise LayoutError("<generated>", f"{stations} stations do not fit in {cols} columns")
