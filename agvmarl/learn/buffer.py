@@ -429,14 +429,16 @@ class EpisodeBuffer:
             or int(sizes.sum()) != payload.size
         ):
             raise ValueError("the saved replay buffer's arrays do not fit together")
-        view, offset, row = memoryview(payload), 0, 0
+        offset, row = 0, 0
         episodes = []
         for T, n_blocks in zip(lengths.tolist(), per_episode.tolist(), strict=True):
             blocks = []
             for _ in range(n_blocks):
                 blk = {}
-                for f, kind, size in zip(_FIELDS, kinds[row].tolist(), sizes[row].tolist()):
-                    blk[f] = (kind, bytes(view[offset : offset + size]))
+                for f, kind, size in zip(
+                    _FIELDS, kinds[row].tolist(), sizes[row].tolist(), strict=True
+                ):
+                    blk[f] = (kind, payload[offset : offset + size].tobytes())
                     offset += size
                 blocks.append(blk)
                 row += 1

@@ -26,6 +26,7 @@ import yaml
 
 from agvmarl.config import from_mapping, merge, nest, opt
 from agvmarl.errors import ConfigError
+from agvmarl.limits import MAX_EPISODES, check_at_most
 from agvmarl.rundir import MAX_RUN_SEED
 
 # Keys an algorithm preset may set; everything else belongs to run presets or --set.
@@ -186,6 +187,13 @@ class TrainConfig:
             )
         if not isinstance(self.env, dict):
             raise ConfigError(f"env must be a mapping of warehouse options, got {self.env!r}")
+        # eval_batch evaluations of eval_episodes each run as one batch of environments.
+        check_at_most(
+            self.eval_episodes * self.eval_batch,
+            MAX_EPISODES,
+            "eval_episodes x eval_batch",
+            "agvmarl.limits.MAX_EPISODES: the episodes simulated at once",
+        )
 
     def _check_algo_names_the_mixer(self) -> None:
         """``algo`` must be an algorithm preset, and its mixer the one this config trains:

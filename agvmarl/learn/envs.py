@@ -21,6 +21,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from agvmarl.errors import ConfigError
+from agvmarl.limits import check_memory
 
 
 class BatchedEnv(Protocol):
@@ -77,8 +78,7 @@ class ParallelEnvBatch:
     def __init__(self, env_fn: Callable[[], Any], num_envs: int) -> None:
         if num_envs < 1:
             raise ConfigError(f"num_envs must be >= 1, got {num_envs}")
-        self.envs = [env_fn() for _ in range(num_envs)]
-        first = self.envs[0]
+        first = env_fn()
         if not hasattr(first, "possible_agents") or not hasattr(first, "state"):
             raise ConfigError("env_fn must build a PettingZoo ParallelEnv with state()")
         self.num_envs = num_envs
@@ -92,6 +92,18 @@ class ParallelEnvBatch:
         if not hasattr(action_space, "n"):
             raise ConfigError("ParallelEnvBatch needs Discrete action spaces")
         self.n_actions = int(action_space.n)
+        # Before the other copies are built: our arrays of them must fit (what each env
+        # object holds itself is not known, so not counted).
+        obs = self.n_agents * int(np.prod(self.obs_shape))
+        state_space = getattr(first, "state_space", None)  # state() may need a reset first
+        state = int(np.prod(getattr(state_space, "shape", None) or ()))
+        per_env = 2 * (4 * obs + self.n_agents * self.n_actions + 4 * state)
+        check_memory(
+            {"observation arrays": num_envs * per_env},
+            f"{num_envs} copies of {type(first).__name__}",
+            "use fewer environments (num_envs)",
+        )
+        self.envs = [first] + [env_fn() for _ in range(num_envs - 1)]
         self._explore_rng = np.random.default_rng(0)
         self.reset(seed=0)
         self.state_shape = tuple(self._state.shape[1:])
@@ -217,6 +229,8 @@ class EnvSpec:
     name: str
     make: Callable[[int], BatchedEnv]
     warehouse: bool  # our simulator (all SPEC §7 metrics, sequential choose)
+    # Estimated bytes of a batch of n, before building it; None where unknown (PettingZoo).
+    memory: Callable[[int], int] | None = None
 
 
 def warehouse_batch(layout: str, num_envs: int, options: dict[str, Any]) -> BatchedEnv:
@@ -227,6 +241,18 @@ def warehouse_batch(layout: str, num_envs: int, options: dict[str, Any]) -> Batc
 
     config = from_mapping(WarehouseConfig, options, prefix="env.")
     return WarehouseBatch(layout, num_envs=num_envs, config=config)
+
+
+def _warehouse_memory(probe: Any) -> Callable[[int], int]:
+    """``num_envs -> estimated bytes`` of batches like ``probe`` (a WarehouseBatch)."""
+    from agvmarl.sim.core import memory_estimate
+
+    layout, config = probe.layout, probe.config  # not the probe: its tables may be large
+
+    def memory(num_envs: int) -> int:
+        return sum(memory_estimate(layout, num_envs, config).values())
+
+    return memory
 
 
 def warehouse_options() -> type:
@@ -243,8 +269,9 @@ def env_factory(env: str | Callable[[], Any], options: dict[str, Any] | None = N
     """
     options = dict(options or {})
     if isinstance(env, str):
-        warehouse_batch(env, 1, options)  # fail early on a bad layout or option
-        return EnvSpec(env, lambda n: warehouse_batch(env, n, options), True)
+        probe = warehouse_batch(env, 1, options)  # fail early on a bad layout or option
+        memory = _warehouse_memory(probe)
+        return EnvSpec(env, lambda n: warehouse_batch(env, n, options), True, memory)
     if not callable(env):
         raise ConfigError(f"env must be a layout name or a PettingZoo env factory, got {env!r}")
     name = getattr(env, "__qualname__", None) or type(env).__name__

@@ -157,11 +157,12 @@ class Collector:
         self.sim_cpu = float(d.get("sim_cpu", 0.0))
         self.act_time, self.returns = float(d["act_time"]), list(d["returns"])
         self.episodes_started = int(d["episodes_started"])
-        if d["env"] is None or not callable(getattr(self.env, "load_state_dict", None)):
+        load = getattr(self.env, "load_state_dict", None)
+        if d["env"] is None or not callable(load):
             self.episodes_started -= self.env.num_envs
             self._start()
             return False
-        self.env.load_state_dict(d["env"])
+        load(d["env"])
         self.hidden = d["hidden"].to(self.device)
         self.active, self.length = np.asarray(d["active"]), np.asarray(d["length"])
         self.steps = {key: list(rows) for key, rows in d["steps"].items()}

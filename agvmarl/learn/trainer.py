@@ -49,12 +49,13 @@ from agvmarl import rundir
 from agvmarl.config import from_mapping, to_mapping
 from agvmarl.errors import AgvmarlError, CheckpointError, ConfigError
 from agvmarl.learn import checkpoint as ckpt
-from agvmarl.learn.buffer import Chunks, EpisodeBuffer
+from agvmarl.learn.buffer import Chunks, EpisodeBuffer, chunk_bytes, episode_step_bytes
 from agvmarl.learn.config import TrainConfig
-from agvmarl.learn.envs import EnvSpec
-from agvmarl.learn.learner import Learner
+from agvmarl.learn.envs import BatchedEnv, EnvSpec
+from agvmarl.learn.learner import Learner, build_agent, build_mixer
 from agvmarl.learn.policy import EVAL_MAX_STEPS, LearnedPolicy
 from agvmarl.learn.rollout import Collector
+from agvmarl.limits import check_memory
 from agvmarl.provenance import software_versions
 from agvmarl.sim.episodes import EvalResult, evaluate
 
@@ -75,6 +76,55 @@ def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
         return cfg.epsilon_end
     frac = min(1.0, env_steps / cfg.epsilon_anneal_steps)
     return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
+
+
+def episode_steps(env: Any) -> int:
+    """Steps of an episode of ``env``: our warehouse's ``max_steps``; 500 where unknown."""
+    return int(getattr(getattr(env, "config", None), "max_steps", 0) or 500)
+
+
+def memory_estimate(cfg: TrainConfig, spec: EnvSpec, env: BatchedEnv) -> dict[str, int]:
+    """About the bytes of a run's parts, by name, from its config and its environment's
+    sizes, before the networks, replay buffer and evaluation batches are built (the
+    training environments ``env`` are counted though already built). Rough where noted:
+    it is for refusing what cannot fit, not a bound."""
+    N, A = env.n_agents, env.n_actions
+    obs_shape, state_shape = tuple(env.obs_shape), tuple(env.state_shape)
+    T = episode_steps(env)
+    L = cfg.chunk_len or T
+    # Parameter counts from networks built on the meta device (which allocates nothing and
+    # leaves the random generators alone; forked all the same).
+    with torch.random.fork_rng(devices=[]), torch.device("meta"):
+        agent = build_agent(cfg, obs_shape, N, A)
+        mixer = build_mixer(cfg, N, state_shape)
+    p_agent = sum(p.numel() for p in agent.parameters())
+    p_mixer = sum(p.numel() for p in mixer.parameters()) if mixer is not None else 0
+    W = cfg.burn_in + L + 1
+    # Rough: per (sequence step, agent) the encoder's input and feature maps, its output,
+    # the GRU's gates and state and the head; kept for the backward pass, with gradients.
+    per_item = 2 * int(np.prod(obs_shape)) + cfg.obs_hidden + 4 * cfg.rnn_hidden
+    per_item += cfg.head_hidden + A
+    E = cfg.eval_batch * cfg.eval_episodes
+    batch = chunk_bytes(cfg.batch_size, L, cfg.burn_in, N, A, obs_shape, state_shape)
+    parts = {
+        "replay buffer": EpisodeBuffer.estimate_bytes(
+            cfg.buffer_size, N, A, obs_shape, state_shape, T + 1, cfg.replay_compression
+        ),
+        # Weights, target copies, gradients and Adam's two moments; the agent network's
+        # snapshots awaiting evaluation.
+        "networks": 4 * (5 * (p_agent + p_mixer) + cfg.eval_batch * p_agent),
+        # The batch, a prefetched one and the batch as tensors; the activations.
+        "training batch": 3 * batch + 3 * 4 * cfg.batch_size * W * N * per_item,
+        # The steps of the episodes being collected, and once more when they are stacked.
+        "collected episodes": 2
+        * cfg.num_envs
+        * (T + 1)
+        * episode_step_bytes(N, A, obs_shape, state_shape),
+    }
+    if spec.memory is not None:
+        parts["environments"] = spec.memory(cfg.num_envs)
+        parts["evaluation environments"] = spec.memory(E)
+    return parts
 
 
 @dataclass
@@ -217,6 +267,13 @@ class Trainer:
             "n_agents": e.n_agents,
             "n_actions": e.n_actions,
         }
+        # Before the networks, the buffer and the evaluation batches are allocated.
+        check_memory(
+            memory_estimate(cfg, env, e),
+            f"this run ({cfg.algo} on {env.name})",
+            "lower buffer_size, batch_size, chunk_len, num_envs, eval_episodes x eval_batch, "
+            "the network widths or env.max_steps",
+        )
         self.learner = Learner(
             cfg, tuple(e.obs_shape), tuple(e.state_shape), e.n_agents, e.n_actions, self.device
         )
@@ -266,9 +323,7 @@ class Trainer:
     # ------------------------------------------------------------------ paths and files
     @property
     def chunk_len(self) -> int:
-        if self.cfg.chunk_len:
-            return self.cfg.chunk_len
-        return int(getattr(getattr(self.env, "config", None), "max_steps", 0) or 500)
+        return self.cfg.chunk_len or episode_steps(self.env)
 
     def wall_time(self) -> float:
         return self.wall_offset + (time.perf_counter() - self._t_start)

@@ -284,7 +284,7 @@ class WarehouseBatch:
             "metric_sums": {k: v.copy() for k, v in self.metrics.sums.items()},
             "leg_start": self.metrics.leg_start.copy(),
             "leg_optimal": self.metrics.leg_optimal.copy(),
-            "explore_rng": self._explore_rng.bit_generator.state,
+            "explore_rng": dict(self._explore_rng.bit_generator.state),
             "seeded": bool(getattr(self, "_seeded", False)),
         }
 
