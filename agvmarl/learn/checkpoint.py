@@ -97,12 +97,12 @@ def to_plain(obj: Any) -> Any:
     for every dtype (uint64 seeds included). Object arrays raise TypeError: they cannot be
     stored safely."""
     if isinstance(obj, np.ndarray | np.generic):
-        array = np.ascontiguousarray(obj)
-        if not array.flags.writeable:  # torch shares the memory and wants it writable
-            array = array.copy()
+        array = np.asarray(obj)
         if array.dtype.hasobject:
             raise TypeError("an object array cannot be stored in a checkpoint")
         shape = None if isinstance(obj, np.generic) else list(array.shape)
+        if not (array.flags.c_contiguous and array.flags.writeable):
+            array = array.copy()  # torch shares the memory and wants it writable
         data = torch.from_numpy(array.reshape(-1).view(np.uint8))  # no copy
         return {_NDARRAY: array.dtype.str, "shape": shape, "data": data}
     if isinstance(obj, dict):
