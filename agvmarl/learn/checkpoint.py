@@ -10,9 +10,10 @@ A run keeps two files in ``RUN/checkpoints/`` (:mod:`agvmarl.rundir`):
 Both hold only tensors and plain data (dicts, lists, tuples, str, bytes, numbers, None) and
 are loaded with torch's ``weights_only`` unpickler, which constructs nothing else: a
 checkpoint from elsewhere cannot run code. NumPy arrays, which that unpickler refuses, are
-stored as ``{"__ndarray__": dtype, "shape": [...], "data": uint8 tensor}`` (:func:`to_plain`) and
-come back as arrays of the same dtype and bytes (:func:`from_plain`). A file that holds
-other objects is refused, naming them, without being unpickled.
+stored as ``{"__ndarray__": dtype, "shape": [...], "data": uint8 tensor}``
+(:func:`to_plain`) and come back as arrays of the same dtype and bytes
+(:func:`from_plain`). A file that holds other objects is refused, naming them, without
+being unpickled.
 
 Format versions: 1 stored the simulator pickled in ``last.pt`` (which needed the full
 unpickler); 2 (:data:`FORMAT_VERSION`) stores it as arrays. ``model.pt`` did not change, so

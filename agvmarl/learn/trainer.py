@@ -454,7 +454,9 @@ class Trainer:
 
     def _load(self) -> None:
         path = self.files.last
-        d = ckpt.load(path, self.device, formats=ckpt.RESUME_FORMATS)  # tensors, plain data
+        # Onto the CPU: the networks and the optimiser copy their tensors to their own
+        # device, and the arrays (the replay buffer) are NumPy's.
+        d = ckpt.load(path, "cpu", formats=ckpt.RESUME_FORMATS)
         if d.get("shapes") != self.shapes:
             raise CheckpointError(
                 f"{path}: environment sizes {d.get('shapes')} differ from {self.shapes}"
