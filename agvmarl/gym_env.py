@@ -25,10 +25,11 @@ For N AGVs seeing v × v cells:
   simulator's commit order; an action invalid at its turn becomes STOP and is counted in
   ``overridden_actions``.
 * ``info`` holds numbers only, since EPyMARL adds up and logs every key of an episode's last
-  info: ``{}`` until the episode ends, then the SPEC §7 metrics (the scalars of the PettingZoo
-  env's ``info["episode"]``: ``deliveries``, ``episode_reward``, …) and ``episode_limit:
-  True`` (cut by the time limit, not ended: EPyMARL then does not store the last transition
-  as terminal).
+  info: ``{}`` until the episode ends, then the episode's metrics (the PettingZoo env's
+  ``EPISODE_INFO_KEYS``: the SPEC §7 metrics ``deliveries``, ``episode_reward``, …, with
+  ``avg_path_length`` and ``path_optimality`` 0.0 when no leg was completed, and
+  ``episode_length``) and ``episode_limit: True`` (cut by the time limit, not ended: EPyMARL
+  then does not store the last transition as terminal).
 * :meth:`WarehouseGymEnv.action_masks`: ``(N, 5)`` bool, the actions valid in the current
   state (the PettingZoo env's ``action_mask``). EPyMARL's ``gymma`` reads no masks: it offers
   every action.
@@ -84,9 +85,10 @@ class WarehouseGymEnv(gymnasium.Env):
         self, layout: str | Layout = "small", render_mode: str | None = None, **options: Any
     ) -> None:
         # PettingZoo takes 200 ms to import: only when an env is made, not at registration.
-        from agvmarl.pettingzoo_env import parallel_env
+        from agvmarl.pettingzoo_env import EPISODE_INFO_KEYS, parallel_env
 
         self._env = parallel_env(layout, render_mode=render_mode, **options)
+        self._episode_keys = EPISODE_INFO_KEYS
         self.render_mode = render_mode
         self._agents = list(self._env.possible_agents)
         self.n_agents = len(self._agents)
@@ -128,8 +130,8 @@ class WarehouseGymEnv(gymnasium.Env):
         truncated = truncations[self._agents[0]]  # the same for every agent
         info: dict[str, Any] = {}
         if truncated:
-            episode = infos[self._agents[0]]["episode"]
-            info = {k: v for k, v in episode.items() if isinstance(v, int | float)}
+            last = infos[self._agents[0]]  # the episode keys are the same for every agent
+            info = {key: last[key] for key in self._episode_keys}
             info["episode_limit"] = True
         rewards_list = [rewards[a] for a in self._agents]
         return self._unpack(observations), rewards_list, False, truncated, info

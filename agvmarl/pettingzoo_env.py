@@ -15,13 +15,25 @@ Per agent (``"agv_0"``, ``"agv_1"``, …):
   env's is the sequential mask of the agent to move.
 * action: ``Discrete(5)``: 0 STOP, 1 FORWARD, 2 RIGHT, 3 LEFT, 4 BACK.
 * reward: the agent's individual reward (SPEC §6); the global reward is their sum.
-* info: ``position`` (row, col), ``heading`` ("N"…), ``status`` ("WAITING"…), ``loaded``,
-  ``target`` ((row, col) or None) and ``overridden`` (False at reset). At the end of an
-  episode every agent's info also holds ``episode``: the SPEC §7 metrics as floats
-  (``episode_reward``, ``deliveries``, ``avg_path_length``, ``path_optimality``,
-  ``idle_fraction``, ``overridden_actions``, ``collisions``, ``length``) plus ``visits``
-  ``(rows, cols)``. ``avg_path_length`` and ``path_optimality`` are left out when no leg was
-  completed (they would be NaN, and NaN breaks equality-based determinism checks).
+* info: numbers only, the same keys at every step, for every agent, so that libraries that
+  turn infos into arrays (TorchRL's ``PettingZooWrapper``, BenchMARL; docs/ecosystem.md) can:
+
+  * the agent (:data:`AGENT_INFO_KEYS`): ``position`` (row, col) and ``target`` (row, col),
+    ``(-1, -1)`` without a target, as tuples of two ints; ``heading`` an int 0..3 (N, E, S, W:
+    ``agvmarl.sim.core.HEADING_NAMES[heading]``); ``status`` an int 0..4 (WAITING, TO_SHELF,
+    TO_PSE, PICKING, TO_STORAGE: ``agvmarl.sim.core.STATUS_NAMES[status]``); ``loaded`` and
+    ``overridden`` (its last action became STOP; False at reset) bools.
+  * the episode so far (:data:`EPISODE_INFO_KEYS`, the same for every agent): the SPEC §7
+    metrics as floats (``episode_reward`` — the global reward, summed over agents —,
+    ``deliveries``, ``avg_path_length``, ``path_optimality``, ``idle_fraction``,
+    ``overridden_actions``, ``collisions``) and ``episode_length`` (steps so far, an int).
+    The path metrics are running means over the legs completed so far, and 0.0 until the
+    first leg is completed (never NaN, which would break equality-based determinism checks;
+    a completed leg takes at least one step, so both are then above 0). At the last step of
+    an episode they are its SPEC §7 metrics.
+    ``metadata["episode_info_keys"]`` lists them for code that reads episode metrics from
+    infos (agvmarl's learner adapter). The visit counts are
+    ``env.unwrapped.core.episode_metrics()["visits"][0]``.
 
 Episodes are truncated, never terminated, after ``max_steps`` steps; then, per PettingZoo
 convention, the agents list is emptied (parallel) or drained by ``step(None)`` calls (AEC).
@@ -54,7 +66,10 @@ from agvmarl.sim.layout import Layout
 
 RENDER_MODES = ("rgb_array", "ansi")
 _OPTION_NAMES = tuple(f.name for f in dataclasses.fields(WarehouseConfig))
-_METRIC_KEYS = SCALAR_METRICS  # SPEC §7, reported in infos at episode end
+# The keys of every agent's info at every step (module docstring): its own state, then the
+# episode so far.
+AGENT_INFO_KEYS = ("position", "heading", "status", "loaded", "target", "overridden")
+EPISODE_INFO_KEYS = (*SCALAR_METRICS, "episode_length")
 
 
 class _WarehouseMixin:
@@ -65,6 +80,7 @@ class _WarehouseMixin:
         "render_modes": list(RENDER_MODES),
         "render_fps": 4,
         "is_parallelizable": True,
+        "episode_info_keys": EPISODE_INFO_KEYS,
     }
 
     def _setup(
@@ -124,16 +140,26 @@ class _WarehouseMixin:
         """Global state ``(C, S, S)`` float32 (SPEC §5), i.e. ``core.state()[0]``."""
         return self.core.state()[0]
 
-    def _agent_infos(
-        self, overridden: np.ndarray | None = None, episode_over: bool = False
-    ) -> dict[str, dict[str, Any]]:
+    def _agent_infos(self, overridden: np.ndarray | None = None) -> dict[str, dict[str, Any]]:
+        """Every agent's info now (module docstring); ``overridden`` ``(N,)`` bool, or None
+        (all False) at reset."""
+        core = self.core
+        rows, cols = core.rc(core.pos[0])
+        target_rows, target_cols = core.rc(core.target[0])  # -1 without a target
+        metrics = core.episode_metrics()
+        episode: dict[str, Any] = {key: _finite(metrics[key][0]) for key in SCALAR_METRICS}
+        episode["episode_length"] = int(core.t[0])
         infos = {}
-        episode = _episode_info(self.core) if episode_over else None
-        for i, info in enumerate(self.core.agent_info(0)):
-            info["overridden"] = bool(overridden[i]) if overridden is not None else False
-            if episode is not None:
-                info["episode"] = dict(episode)
-            infos[self.possible_agents[i]] = info
+        for i, agent in enumerate(self.possible_agents):
+            infos[agent] = {
+                "position": (int(rows[i]), int(cols[i])),
+                "heading": int(core.heading[0, i]),
+                "status": int(core.status[0, i]),
+                "loaded": bool(core.loaded[0, i]),
+                "target": (int(target_rows[i]), int(target_cols[i])),
+                "overridden": False if overridden is None else bool(overridden[i]),
+                **episode,
+            }
         return infos
 
     def render(self) -> np.ndarray | str | None:
@@ -165,16 +191,10 @@ def action_index(agent: str, action: Any) -> int:
     return int(value)
 
 
-def _episode_info(core: WarehouseBatch) -> dict[str, Any]:
-    metrics = core.episode_metrics()
-    out: dict[str, Any] = {}
-    for key in _METRIC_KEYS:
-        value = float(metrics[key][0])
-        if not math.isnan(value):
-            out[key] = value
-    out["length"] = int(core.t[0])
-    out["visits"] = metrics["visits"][0]
-    return out
+def _finite(value: float) -> float:
+    """A metric as a float, 0.0 for NaN (the path metrics before the first completed leg)."""
+    value = float(value)
+    return 0.0 if math.isnan(value) else value
 
 
 class WarehouseParallelEnv(_WarehouseMixin, ParallelEnv):
@@ -223,7 +243,7 @@ class WarehouseParallelEnv(_WarehouseMixin, ParallelEnv):
         rewards = {a: float(result.rewards[0, i]) for i, a in enumerate(self.possible_agents)}
         terminations = dict.fromkeys(self.possible_agents, False)
         truncations = dict.fromkeys(self.possible_agents, truncated)
-        infos = self._agent_infos(result.overridden[0], episode_over=truncated)
+        infos = self._agent_infos(result.overridden[0])
         if truncated:
             self.agents = []
         return obs, rewards, terminations, truncations, infos
@@ -293,7 +313,7 @@ class WarehouseAECEnv(_WarehouseMixin, AECEnv):
             for j, name in enumerate(self.possible_agents):
                 self.rewards[name] = float(result.rewards[0, j])
                 self.truncations[name] = truncated
-            self.infos = self._agent_infos(result.overridden[0], episode_over=truncated)
+            self.infos = self._agent_infos(result.overridden[0])
             self._begin_step()
         self._accumulate_rewards()
 

@@ -19,7 +19,7 @@ from gymnasium.wrappers import TimeLimit
 import agvmarl
 from agvmarl.errors import ConfigError
 from agvmarl.gym_env import GYM_IDS, WarehouseGymEnv
-from agvmarl.pettingzoo_env import parallel_env
+from agvmarl.pettingzoo_env import EPISODE_INFO_KEYS, parallel_env
 
 LAYOUTS = Path(agvmarl.__file__).parent / "layouts"
 
@@ -111,8 +111,9 @@ def test_it_plays_the_pettingzoo_envs_episodes() -> None:
         )
         assert rewards == [pz_rewards[a] for a in pz_env.possible_agents]
         assert terminated is False and truncated == pz_trunc["agv_0"]
-    episode = pz_infos["agv_0"]["episode"]
-    assert info == {**{k: v for k, v in episode.items() if k != "visits"}, "episode_limit": True}
+    episode = {k: pz_infos["agv_0"][k] for k in EPISODE_INFO_KEYS}
+    assert info == {**episode, "episode_limit": True}
+    assert all(type(v) in (int, float, bool) for v in info.values())
 
 
 def test_reset_seeds_like_gymnasium() -> None:
@@ -245,9 +246,9 @@ def test_epymarl_gymma_drives_it(key: str) -> None:
         assert episode_return == pytest.approx(info["episode_reward"])
         # The runner adds up the last info of each episode and logs each key's mean: numbers.
         stats = {k: stats.get(k, 0) + info.get(k, 0) for k in set(stats) | set(info)}
-    assert {"deliveries", "episode_reward", "length", "episode_limit"} <= set(stats)
+    assert {"deliveries", "episode_reward", "episode_length", "episode_limit"} <= set(stats)
     assert all(isinstance(v, int | float) for v in stats.values())
-    assert stats["length"] == 2 * max_steps
+    assert stats["episode_length"] == 2 * max_steps
 
 
 def test_epymarl_time_limit_shorter_than_the_episode() -> None:

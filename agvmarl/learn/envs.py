@@ -71,7 +71,8 @@ class ParallelEnvBatch:
     independently (ε-greedy: a uniformly random valid action with probability ε).
     ``episode_metrics`` gives ``episode_reward`` (sum of all agents' rewards),
     ``episode_length`` and the numeric entries of an ``info["episode"]`` dict if the env
-    reports one at the end of an episode.
+    reports one at the end of an episode, or those of the last info named by the env's
+    ``metadata["episode_info_keys"]`` (agvmarl's PettingZoo env: its SPEC §7 metrics).
     """
 
     def __init__(self, env_fn: Callable[[], Any], num_envs: int) -> None:
@@ -82,6 +83,10 @@ class ParallelEnvBatch:
         if not hasattr(first, "possible_agents") or not hasattr(first, "state"):
             raise ConfigError("env_fn must build a PettingZoo ParallelEnv with state()")
         self.num_envs = num_envs
+        metadata = getattr(first, "metadata", None)
+        self._episode_keys: tuple[str, ...] = (
+            tuple(metadata.get("episode_info_keys", ())) if isinstance(metadata, dict) else ()
+        )
         self.agents: list[str] = list(first.possible_agents)
         self.n_agents = len(self.agents)
         space = first.observation_space(self.agents[0])
@@ -191,7 +196,13 @@ class ParallelEnvBatch:
                 )
                 terminated[b] = not truncated[b]
                 for info in infos.values():
-                    episode = info.get("episode") if isinstance(info, dict) else None
+                    if not isinstance(info, dict):
+                        continue
+                    episode = (
+                        {k: info[k] for k in self._episode_keys if k in info}
+                        if self._episode_keys
+                        else info.get("episode")
+                    )
                     if isinstance(episode, dict):
                         self._extra[b] = {
                             k: float(v)

@@ -7,6 +7,7 @@ import re
 import subprocess
 import sys
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,7 +17,15 @@ from simcheck import STOP, Grid, expected_rewards, reference_masks, snap
 
 import agvmarl
 from agvmarl.errors import ConfigError
-from agvmarl.pettingzoo_env import WarehouseAECEnv, WarehouseParallelEnv, env, parallel_env
+from agvmarl.pettingzoo_env import (
+    AGENT_INFO_KEYS,
+    EPISODE_INFO_KEYS,
+    WarehouseAECEnv,
+    WarehouseParallelEnv,
+    env,
+    parallel_env,
+)
+from agvmarl.sim.core import SCALAR_METRICS
 
 # Dict observations with an action mask are PettingZoo's own recommended form; its checker
 # still prints these two generic hints for them.
@@ -79,14 +88,22 @@ def test_parallel_spaces_and_reset() -> None:
     np.testing.assert_array_equal(obs["agv_5"]["observation"], core.observations()[0, 5])
     np.testing.assert_array_equal(obs["agv_5"]["action_mask"], core.state_mask()[0, 5])
     np.testing.assert_array_equal(e.state(), core.state()[0])
-    assert set(infos["agv_0"]) == {
+    assert list(infos["agv_0"]) == [
         "position",
         "heading",
         "status",
         "loaded",
         "target",
         "overridden",
-    }
+        "episode_reward",
+        "deliveries",
+        "avg_path_length",
+        "path_optimality",
+        "idle_fraction",
+        "overridden_actions",
+        "collisions",
+        "episode_length",
+    ]
     # seed in the factory = seed of the first reset
     core2 = parallel_env("large", seed=3)
     core2.reset()
@@ -118,18 +135,69 @@ def test_parallel_step_rewards_infos_and_truncation() -> None:
             assert not terms[a]
             assert truncs[a] == (t == 30)
         if t < 30:
-            assert e.agents == e.possible_agents and "episode" not in infos["agv_0"]
+            assert e.agents == e.possible_agents
     assert e.agents == []
-    ep = infos["agv_0"]["episode"]
+    ep = infos["agv_0"]
     m = core.episode_metrics()
-    assert ep["length"] == 30 and ep["deliveries"] == m["deliveries"][0]
+    assert ep["episode_length"] == 30 and ep["deliveries"] == m["deliveries"][0]
     assert ep["episode_reward"] == pytest.approx(sum(total.values()), abs=1e-5)
     assert ep["collisions"] == 0
-    np.testing.assert_array_equal(ep["visits"], m["visits"][0])
     with pytest.raises(RuntimeError):
         e.step({})
     e.reset()
     assert e.agents == e.possible_agents
+
+
+def _check_infos(infos: dict[str, dict], core: Any) -> None:
+    """Every agent's info: the fixed keys, numbers only, equal to the core's state and to its
+    episode metrics so far (NaN path metrics as 0.0)."""
+    rows, cols = core.rc(core.pos[0])
+    target_rows, target_cols = core.rc(core.target[0])
+    metrics = core.episode_metrics()
+    assert infos
+    for agent, info in infos.items():
+        i = int(agent.removeprefix("agv_"))
+        assert tuple(info) == AGENT_INFO_KEYS + EPISODE_INFO_KEYS
+        assert info["position"] == (rows[i], cols[i])
+        assert info["target"] == (target_rows[i], target_cols[i])
+        assert type(info["heading"]) is int and info["heading"] == core.heading[0, i]
+        assert type(info["status"]) is int and info["status"] == core.status[0, i]
+        assert type(info["loaded"]) is bool and info["loaded"] == core.loaded[0, i]
+        assert type(info["overridden"]) is bool
+        for key in SCALAR_METRICS:
+            expected = float(np.nan_to_num(metrics[key][0], nan=0.0))
+            assert type(info[key]) is float and info[key] == expected, key
+        assert type(info["episode_length"]) is int and info["episode_length"] == core.t[0]
+        numbers = np.array([np.asarray(v, dtype=np.float64).sum() for v in info.values()])
+        assert np.isfinite(numbers).all()
+
+
+def test_infos_are_numbers_with_the_same_keys_at_every_step() -> None:
+    # What TorchRL's PettingZooWrapper needs (tests/test_ecosystem_torchrl.py). With one task
+    # slot per station some AGVs wait without a target, and the first leg ends after a while.
+    e = parallel_env("small", seed=4, max_steps=40, station_capacity=1)
+    obs, infos = e.reset()
+    core = e.unwrapped.core
+    rng = np.random.default_rng(0)
+    seen = {"no target": False, "no leg yet": False, "a leg": False}
+    while True:
+        _check_infos(infos, core)
+        first = infos["agv_0"]
+        seen["no target"] |= any(info["target"] == (-1, -1) for info in infos.values())
+        seen["no leg yet"] |= first["path_optimality"] == 0.0 and core.t[0] > 0
+        seen["a leg"] |= first["path_optimality"] > 0.0
+        if not e.agents:
+            break
+        actions = {a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"]))) for a in e.agents}
+        obs, _, _, _, infos = e.step(actions)
+    assert all(seen.values()), seen
+    assert first["episode_length"] == 40
+    aec = env("small", seed=4, max_steps=6)
+    aec.reset()
+    for _ in aec.agent_iter():
+        _check_infos(aec.infos, aec.unwrapped.core)
+        obs, _, _, trunc, _ = aec.last()
+        aec.step(None if trunc else int(np.flatnonzero(obs["action_mask"])[0]))
 
 
 def test_parallel_missing_agents_stop_and_unknown_agents_fail() -> None:
@@ -224,7 +292,7 @@ def test_aec_follows_commit_order_with_true_sequential_masks() -> None:
             assert aec.infos[name]["overridden"] == (a != STOP and not masks[i][a])
     # Truncated: every agent is drained with step(None).
     assert all(aec.truncations.values())
-    assert "episode" in aec.infos[names[0]]
+    assert aec.infos[names[0]]["episode_length"] == 12
     for _agent in aec.agent_iter():
         assert aec.last()[3]
         aec.step(None)
