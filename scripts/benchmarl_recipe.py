@@ -94,7 +94,8 @@ class WarehouseTaskClass(TaskClass):
 
     def max_steps(self, env: EnvBase) -> int:
         """The evaluation rollouts' length: one episode."""
-        return int(agvmarl.parallel_env(self.name.lower(), **self.config).unwrapped.core.config.max_steps)
+        env = agvmarl.parallel_env(self.name.lower(), **self.config)
+        return int(env.unwrapped.core.config.max_steps)
 
     def has_render(self, env: EnvBase) -> bool:
         return False  # the rgb_array frames would need BenchMARL's video logging
@@ -105,7 +106,8 @@ class WarehouseTaskClass(TaskClass):
     def _group_entry(self, env: EnvBase, key: str) -> Composite | None:
         """The ``(GROUP, key)`` entry of the env's observation spec alone, or None."""
         spec = env.observation_spec
-        if key not in spec[GROUP].keys():
+        keys = spec[GROUP].keys()  # a Composite's keys, not a dict's
+        if key not in keys:
             return None
         group = Composite({key: spec[GROUP, key].clone()}, shape=spec[GROUP].shape)
         return Composite({GROUP: group})
@@ -195,7 +197,8 @@ def last_values(folder: Path) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--algorithm", choices=sorted(ALGORITHMS), default="mappo")
-    parser.add_argument("--layout", choices=[t.name.lower() for t in WarehouseTask], default="small")
+    layouts = [task.name.lower() for task in WarehouseTask]
+    parser.add_argument("--layout", choices=layouts, default="small")
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--frames", type=int, default=200, help="env steps per iteration")
     parser.add_argument("--max-steps", type=int, default=50, help="episode length")
