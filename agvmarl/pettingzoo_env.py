@@ -144,20 +144,25 @@ class _WarehouseMixin:
         """Every agent's info now (module docstring); ``overridden`` ``(N,)`` bool, or None
         (all False) at reset."""
         core = self.core
-        rows, cols = core.rc(core.pos[0])
-        target_rows, target_cols = core.rc(core.target[0])  # -1 without a target
+        # Python ints and bools (tolist), not NumPy scalars: plain numbers for any consumer.
+        rows, cols = (a.tolist() for a in core.rc(core.pos[0]))
+        target_rows, target_cols = (a.tolist() for a in core.rc(core.target[0]))  # -1: none
+        headings = core.heading[0].tolist()
+        statuses = core.status[0].tolist()
+        loaded = core.loaded[0].tolist()
+        overridden_list = [False] * core.n_agents if overridden is None else overridden.tolist()
         metrics = core.episode_metrics()
         episode: dict[str, Any] = {key: _finite(metrics[key][0]) for key in SCALAR_METRICS}
         episode["episode_length"] = int(core.t[0])
         infos = {}
         for i, agent in enumerate(self.possible_agents):
             infos[agent] = {
-                "position": (int(rows[i]), int(cols[i])),
-                "heading": int(core.heading[0, i]),
-                "status": int(core.status[0, i]),
-                "loaded": bool(core.loaded[0, i]),
-                "target": (int(target_rows[i]), int(target_cols[i])),
-                "overridden": False if overridden is None else bool(overridden[i]),
+                "position": (rows[i], cols[i]),
+                "heading": headings[i],
+                "status": statuses[i],
+                "loaded": loaded[i],
+                "target": (target_rows[i], target_cols[i]),
+                "overridden": overridden_list[i],
                 **episode,
             }
         return infos
