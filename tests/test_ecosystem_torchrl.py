@@ -21,7 +21,7 @@ def recipe() -> tuple[object, object]:
 
     env = PettingZooWrapper(
         agvmarl.parallel_env(layout="small", max_steps=20, seed=0),
-        use_mask=True,
+        use_mask=True,  # a "mask" of the acting agents (all of them in the parallel env)
         return_state=True,  # the global state (SPEC §5) as "state"
     )
     check_env_specs(env)
