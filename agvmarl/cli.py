@@ -34,6 +34,7 @@ OPTIONAL_MODULES: dict[str, tuple[str, str]] = {
     "ray": ("ray", "ray"),
     "rware": ("rware", "bench"),
     "onnx": ("onnx", "export"),
+    "torchrl": ("torchrl", "torchrl"),
 }
 
 

@@ -49,8 +49,10 @@ def test_the_cli_knows_every_extras_modules() -> None:
         by_extra.setdefault(extra, set()).add(distribution)
     features = set(extras) - {"all", "dev"}  # the extras a user picks one by one
     assert by_extra == {e: extras[e] for e in features}
-    # `all` is every feature but the benchmark's rware (no agvmarl command uses it).
-    assert extras["all"] == set().union(*(extras[e] for e in features - {"bench"}))
+    # `all` is every feature an agvmarl command uses: not the benchmark's rware, nor TorchRL
+    # (only its wrapper of our envs is tested); dev has every feature.
+    assert extras["all"] == set().union(*(extras[e] for e in features - {"bench", "torchrl"}))
+    assert extras["torchrl"] <= extras["dev"]
     assert extras["all"] <= extras["dev"]
     base = {Requirement(line).name for line in PROJECT["project"]["dependencies"]}
     assert base == {"numpy", "gymnasium", "pettingzoo", "pyyaml"}
