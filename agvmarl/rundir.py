@@ -117,6 +117,11 @@ BOOKKEEPING_COLUMNS = ("training_step", "env_steps", "wall_time_s")
 # The columns of a warehouse run's metrics.csv: the bookkeeping, then the SPEC §7 scalars.
 # (A learner on another environment has that environment's metrics after the bookkeeping.)
 METRIC_COLUMNS = (*BOOKKEEPING_COLUMNS, *SCALAR_METRICS)
+# What planner runs report after those, in metrics.csv and episodes.csv: the gridlocks their
+# planners notice (agvmarl.planners.common.GridlockWatch). Planner runs written before these
+# existed lack the columns; their cells read as absent (NaN), and figures do not plot them.
+PLANNER_METRICS = ("gridlocks", "frozen_steps")
+PLANNER_METRIC_COLUMNS = (*METRIC_COLUMNS, *PLANNER_METRICS)
 
 
 def _cell(value: Any, digits: int | None) -> str:
@@ -262,10 +267,10 @@ def read_metrics(path: str | Path) -> dict[str, np.ndarray]:
 def write_episodes(
     run_dir: str | Path, first_seed: int, episodes: Sequence[Mapping[str, float]]
 ) -> None:
-    """Write ``episodes.csv``: episode index, its seed (``first_seed + index``) and its SPEC
-    §7 metrics, one row per episode."""
+    """Write ``episodes.csv``: episode index, its seed (``first_seed + index``), its SPEC
+    §7 metrics and the :data:`PLANNER_METRICS`, one row per episode."""
     with files(run_dir).episodes.open("w", newline="") as fh:
-        fields = ["episode", "seed", *SCALAR_METRICS]
+        fields = ["episode", "seed", *SCALAR_METRICS, *PLANNER_METRICS]
         writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         for i, ep in enumerate(episodes):
@@ -526,6 +531,8 @@ __all__ = [
     "MAX_RUN_SEED",
     "METRICS_FILE",
     "METRIC_COLUMNS",
+    "PLANNER_METRICS",
+    "PLANNER_METRIC_COLUMNS",
     "MODEL_FILE",
     "SEED_STRIDE",
     "STATES",

@@ -9,6 +9,13 @@ Planners:
     ``greedy``  shortest-path descent, ties at random, gives way after ``patience`` steps;
     ``whca``    windowed cooperative A* (window ``window``), replanned every step;
     ``pibt``    priority inheritance with backtracking.
+
+Every planner's random draws are counter-based per environment
+(:func:`agvmarl.sim.episodes.policy_uniform`), so an episode depends on its own seed only,
+not on the batch it is played in. Every planner notices gridlocks (no AGV moved for
+``gridlock_steps`` steps, default 20, while one has a task) and reports them in the episode
+metrics ``gridlocks`` and ``frozen_steps``; greedy and WHCA* then let PIBT plan that warehouse
+for ``gridlock_steps`` steps (``recover``, default true).
 """
 
 from __future__ import annotations
@@ -61,13 +68,18 @@ def make_planner(name: str, **options: Any) -> Policy:
 
 
 def _check_option(planner: str, key: str, value: Any, param: inspect.Parameter) -> None:
-    """Integer options get integers (not ``true`` or ``1.5``); seeds are in 0 … 2**63-1."""
+    """Integer options get integers (not ``true`` or ``1.5``), switches ``true`` or
+    ``false``; seeds are in 0 … 2**63-1."""
     what = f"planner {planner!r} option {key}"
     if key == "seed":
         check_seed(value, what)
         return
     default = param.default
-    if isinstance(default, int) and not isinstance(default, bool):
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{what} must be true or false, got {value!r}")
+        return
+    if isinstance(default, int):
         if value is None and "None" in str(param.annotation):
             return
         if isinstance(value, bool) or not isinstance(value, int):

@@ -8,7 +8,9 @@
 ``planner_options``, ``layout``, ``seed`` and the warehouse options under ``env``;
 ``metrics.csv`` with one evaluation row at training step 0; ``status.json``; and
 ``episodes.csv`` with the metrics of every episode), so sweeps, plots, heat maps and replays
-treat planners like learners. The directory is locked while the episodes run
+treat planners like learners. Besides the SPEC §7 metrics a planner reports its gridlocks
+(``gridlocks``, ``frozen_steps``: :data:`agvmarl.rundir.PLANNER_METRICS`), and the command
+warns on stderr, one line per episode that had one. The directory is locked while the episodes run
 (:func:`agvmarl.rundir.lock_run`); a run already there is replaced only if it is an unfinished
 planner run of the same config (a sweep's rerun) or with ``--force``, and a learner run never.
 """
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -141,6 +144,7 @@ def run_baseline(args: argparse.Namespace) -> int:
         results = evaluate(planner, layout, args.episodes, first, config)
         wall = time.perf_counter() - start
         mean = results.mean
+        _warn_gridlocks(planner, results.episodes, first)
         if out is not None:
             _write_run_dir(out, args, config, options, results.episodes, mean, wall)
     finally:
@@ -176,6 +180,23 @@ def run_baseline(args: argparse.Namespace) -> int:
         if args.out:
             print(f"run directory: {args.out}")
     return 0
+
+
+def _warn_gridlocks(planner: Any, episodes: list[dict[str, float]], first_seed: int) -> None:
+    """One line on stderr for every episode in which the planner noticed a gridlock."""
+    steps = getattr(planner, "gridlock_steps", None)
+    recover = getattr(planner, "recover", False)
+    for i, ep in enumerate(episodes):
+        count = int(ep.get("gridlocks", 0))
+        if count <= 0:
+            continue
+        then = f"; PIBT planned for {steps} steps each time" if recover else ""
+        print(
+            f"agvmarl: warning: {planner.name}, episode seed {first_seed + i}: gridlock, no AGV "
+            f"moved for {steps} steps while tasks waited ({count} time{'s' * (count > 1)}, "
+            f"{int(ep.get('frozen_steps', 0))} steps still in all){then}",
+            file=sys.stderr,
+        )
 
 
 def _run_config(
@@ -246,7 +267,7 @@ def _write_run_dir(
     try:
         rundir.write_config(out, _run_config(args, config, options))
         row = {"training_step": 0, "env_steps": 0, "wall_time_s": round(wall, 3), **mean}
-        rundir.write_metrics(out, rundir.METRIC_COLUMNS, [row])  # one evaluation, at step 0
+        rundir.write_metrics(out, rundir.PLANNER_METRIC_COLUMNS, [row])  # one evaluation, at 0
         rundir.write_episodes(out, first, episodes)
         status = {
             "state": "finished",

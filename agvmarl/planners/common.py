@@ -1,4 +1,4 @@
-"""What every planner needs: heading-relative actions, distances, commit orders, seeding.
+"""What every planner needs: heading-relative actions, distances, commit orders, gridlocks.
 
 Planners read the warehouse's public state (``pos``, ``heading``, ``status``, ``loaded``,
 ``target``, ``shelf``, ``neighbours``, ``passable``, ``shortest_distances``) and never write
@@ -187,16 +187,66 @@ class Distances:
         return breadth_first(env.neighbours, through, [target], self.big + 1)[: env.n_cells]
 
 
-def episode_seed(env: WarehouseBatch, salt: int) -> np.random.Generator:
-    """A generator for a planner's tie-breaking, determined by the episodes' seeds.
+def check_gridlock_steps(value: int) -> int:
+    """``value`` if it is a positive integer (the steps without any move that make a
+    gridlock), else ValueError."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"gridlock_steps must be a positive integer, got {value!r}")
+    return value
 
-    Same environment seeds and planner seed give the same trajectory (SPEC §7).
+
+class GridlockWatch:
+    """Notices, per environment, a gridlock: no AGV moved for ``steps`` steps in a row while
+    an AGV has a task to drive to (a target, and is not picking).
+
+    ``update`` is called with the state before every step; it compares the positions with
+    those of the previous call. Counted per environment since ``reset``:
+
+    * ``gridlocks``: how many times a still spell reached ``steps`` steps;
+    * ``frozen_steps``: the steps of those spells (all of each, from its first still step).
+
+    Args:
+        steps: the still steps that make a gridlock (the planners' ``gridlock_steps``).
     """
-    seeds = np.asarray(env.seeds, dtype=np.uint64).astype(np.int64)
-    episode = np.asarray(getattr(env, "episode", np.zeros(1)), dtype=np.int64)
-    entropy = [
-        int(salt) & 0xFFFFFFFF,
-        *(int(s) & 0xFFFFFFFFFFFF for s in seeds[:64]),
-        int(episode.max(initial=0)),
-    ]
-    return np.random.default_rng(np.random.SeedSequence(entropy))
+
+    def __init__(self, steps: int) -> None:
+        self.steps = check_gridlock_steps(steps)
+        self._last: np.ndarray | None = None
+
+    def reset(self, env: WarehouseBatch) -> None:
+        B = env.num_envs
+        self._last = None  # the first update only looks
+        self.still = np.zeros(B, dtype=np.int64)  # (B,) still steps in a row so far
+        self.gridlocks = np.zeros(B, dtype=np.int64)
+        self.frozen_steps = np.zeros(B, dtype=np.int64)
+
+    def update(self, env: WarehouseBatch) -> np.ndarray:
+        """``(B,)`` bool: the environments in a gridlock now (``steps`` or more still steps)."""
+        if self._last is not None:
+            self.still, self.gridlocks, self.frozen_steps = self._counts(env)
+        self._last = env.pos.copy()
+        return self.still >= self.steps
+
+    def _counts(self, env: WarehouseBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The counters once ``env``'s state is seen (``update`` keeps them)."""
+        moved = (env.pos != self._last).any(axis=1)
+        waiting = ((env.target >= 0) & (env.status != PICKING)).any(axis=1)
+        still = np.where(moved | ~waiting, 0, self.still + 1)
+        onset = still == self.steps
+        gridlocks = self.gridlocks + onset
+        # A spell counts whole once it is a gridlock: its first `steps` steps at the onset.
+        frozen = self.frozen_steps + np.where(onset, self.steps, still > self.steps)
+        return still, gridlocks, frozen
+
+    def metrics(self, env: WarehouseBatch) -> dict[str, np.ndarray]:
+        """The counts ``(B,)`` as floats, including a look at ``env`` (the state after the
+        episode's last step, which no ``act`` sees); it changes nothing."""
+        if self._last is None:
+            gridlocks, frozen = self.gridlocks, self.frozen_steps
+        else:
+            _, gridlocks, frozen = self._counts(env)
+        # The names are agvmarl.rundir.PLANNER_METRICS, the columns of planner runs.
+        return {
+            "gridlocks": gridlocks.astype(np.float64),
+            "frozen_steps": frozen.astype(np.float64),
+        }

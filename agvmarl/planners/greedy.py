@@ -10,8 +10,10 @@ from __future__ import annotations
 import numpy as np
 
 from agvmarl.config import check_seed
-from agvmarl.planners.common import Distances, candidate_cells, episode_seed
+from agvmarl.planners.common import Distances, candidate_cells
+from agvmarl.planners.pibt import GridlockRescue
 from agvmarl.sim.core import MOVE_DIR, N_ACTIONS, PICKING, STOP, WarehouseBatch
+from agvmarl.sim.episodes import policy_uniform
 
 
 class GreedyPlanner:
@@ -26,21 +28,37 @@ class GreedyPlanner:
     its best valid *move* even if it does not shorten its distance (it gives way), which
     breaks the head-on deadlocks of pure descent. ``None`` is pure descent (it can deadlock
     for ever in one-lane aisles).
+
+    ``gridlock_steps``: no AGV moving for this many steps while one has a task is a gridlock
+    (counted in the episode metrics ``gridlocks`` and ``frozen_steps``); with ``recover``,
+    PIBT then plans that warehouse for ``gridlock_steps`` steps (:class:`GridlockRescue`).
+    Tight layouts crowded with AGVs freeze pure greedy moves for good otherwise.
+
+    The tie-breakers are drawn per environment and step (``seed`` mixed in:
+    :func:`~agvmarl.sim.episodes.policy_uniform`), so an episode depends on its own seed only.
     """
 
     name = "greedy"
 
-    def __init__(self, seed: int = 0, patience: int | None = 1) -> None:
+    def __init__(
+        self,
+        seed: int = 0,
+        patience: int | None = 1,
+        gridlock_steps: int = 20,
+        recover: bool = True,
+    ) -> None:
         if patience is not None and (not isinstance(patience, int) or patience < 1):
             raise ValueError(f"patience must be a positive integer or None, got {patience!r}")
         self.seed = check_seed(seed)  # 1.5 or -1 is an error, not seed 1
         self.patience = patience
-        self._rng = np.random.default_rng(self.seed)
+        self.gridlock_steps = gridlock_steps
+        self.recover = recover
+        self._rescue = GridlockRescue(self.seed, gridlock_steps, recover, hold=gridlock_steps)
         self._stuck: np.ndarray | None = None
         self._dist: Distances | None = None
 
     def reset(self, env: WarehouseBatch) -> None:
-        self._rng = episode_seed(env, self.seed)
+        self._rescue.reset(env)
         self._dist = Distances(env)
         self._stuck = np.zeros((env.num_envs, env.n_agents), dtype=np.int64)
         self._last_dist = np.full((env.num_envs, env.n_agents), -1, dtype=np.int64)
@@ -50,13 +68,15 @@ class GreedyPlanner:
         if self._dist is None or self._dist.env is not env or self._stuck is None:
             self.reset(env)
         assert self._dist is not None and self._stuck is not None
+        rescue = self._rescue.update(env)
         cand, ok = candidate_cells(env)
         d = self._dist.candidates(cand)  # (B, N, 5); column 4 is the AGV's own cell
         has = env.target >= 0
         gain = (d[..., 4:5] - d).astype(np.float64)
         gain[..., 4] = 0.0
         # Column order of cand is N, E, S, W, self; scores are indexed by action.
-        scores_dir = gain + 0.5 * self._rng.random(gain.shape)
+        B, N = env.num_envs, env.n_agents
+        scores_dir = gain + 0.5 * policy_uniform(env, self.seed, "greedy.ties", (N, 5))
         scores_dir[..., 4] = 0.25  # STOP sits mid-way in the tie-breaker range
         if self.patience is not None:
             # Progress bookkeeping: reset on a new target or a shorter distance.
@@ -72,7 +92,6 @@ class GreedyPlanner:
         best = np.argmax(np.where(ok, gain, -np.inf)[..., :4], axis=2)
         want = np.take_along_axis(cand, best[..., None], axis=2)[..., 0]
         wants = has & (np.take_along_axis(gain, best[..., None], axis=2)[..., 0] > 0)
-        B = env.num_envs
         wanted = np.zeros((B, env.n_cells + 1), dtype=bool)
         bi = np.broadcast_to(np.arange(B)[:, None], want.shape)
         wanted[bi[wants], want[wants]] = True
@@ -80,7 +99,8 @@ class GreedyPlanner:
         in_way = ~has & (env.status != PICKING) & wanted[np.arange(B)[:, None], env.pos]
         scores_dir[~has] = 0.0
         scores_dir[~has, 4] = 1.0
-        scores_dir[in_way, :4] = 2.0 + self._rng.random((int(in_way.sum()), 4))
+        aside = policy_uniform(env, self.seed, "greedy.aside", (N, 4))
+        scores_dir[in_way, :4] = 2.0 + aside[in_way]
         scores_dir[~ok] = -1e9
         # Map direction columns to actions: action a of an AGV with heading h goes to
         # MOVE_DIR[h, a]; STOP is direction 4.
@@ -88,4 +108,8 @@ class GreedyPlanner:
         scores = np.take_along_axis(scores_dir, dirs, axis=2)
         assert scores.shape[-1] == N_ACTIONS and dirs[..., STOP].max() == 4
         actions, _ = env.choose(scores)
-        return actions, None
+        return self._rescue.plan(env, rescue, actions, None)
+
+    def episode_metrics(self, env: WarehouseBatch) -> dict[str, np.ndarray]:
+        """``gridlocks`` and ``frozen_steps`` of every environment ``(B,)`` so far."""
+        return self._rescue.metrics(env)

@@ -26,44 +26,57 @@ Adaptations:
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 
 from agvmarl.config import check_seed
 from agvmarl.planners.common import (
     Distances,
+    GridlockWatch,
     actions_to_cells,
     candidate_cells,
     commit_order,
-    episode_seed,
 )
 from agvmarl.sim.core import PICKING, WarehouseBatch
+from agvmarl.sim.episodes import policy_uniform
 
 
 class PIBTPlanner:
     """PIBT as a :class:`~agvmarl.sim.episodes.Policy`.
 
     Args:
-        seed: seed of the tie-breakers (mixed with the episodes' seeds at ``reset``).
+        seed: seed of the tie-breakers (mixed with each environment's seed, episode and step:
+            :func:`~agvmarl.sim.episodes.policy_uniform`).
         max_depth: longest chain of priority inheritance tried in one step (recursion guard).
+        gridlock_steps: steps without any AGV moving, while one has a task, that count as a
+            gridlock (reported in the episode metrics ``gridlocks`` and ``frozen_steps``;
+            PIBT's rising priorities resolve them on their own, so it does nothing else).
     """
 
     name = "pibt"
 
-    def __init__(self, seed: int = 0, max_depth: int = 256) -> None:
+    def __init__(self, seed: int = 0, max_depth: int = 256, gridlock_steps: int = 20) -> None:
         if not isinstance(max_depth, int) or max_depth < 1:
             raise ValueError(f"max_depth must be a positive integer, got {max_depth!r}")
         self.seed = check_seed(seed)  # 1.5 or -1 is an error, not seed 1
         self.max_depth = max_depth
+        self.gridlock_steps = gridlock_steps
+        self._watch = GridlockWatch(gridlock_steps)
         self._env: WarehouseBatch | None = None
 
     def reset(self, env: WarehouseBatch) -> None:
         B, N = env.num_envs, env.n_agents
         self._env = env
-        self._rng = episode_seed(env, self.seed)
         self._dist = Distances(env)
-        self._eps = self._rng.random((B, N))
+        self._eps = policy_uniform(env, self.seed, "pibt.epsilon", (N,))
         self._prio = np.zeros((B, N), dtype=np.float64)
         self._last_target = env.target.copy()
+        self._watch.reset(env)
+
+    def episode_metrics(self, env: WarehouseBatch) -> dict[str, np.ndarray]:
+        """``gridlocks`` and ``frozen_steps`` of every environment ``(B,)`` so far."""
+        return self._watch.metrics(env)
 
     # ------------------------------------------------------------------ preferences
     def _preferences(self, env: WarehouseBatch) -> tuple[np.ndarray, np.ndarray]:
@@ -79,7 +92,7 @@ class PIBTPlanner:
         occupied[..., :4] = np.take_along_axis(
             occ_grid, cand[..., :4].reshape(B, -1), axis=1
         ).reshape(cand[..., :4].shape)
-        noise = self._rng.random(cand.shape)
+        noise = policy_uniform(env, self.seed, "pibt.noise", cand.shape[1:])
         key = d + 0.5 * occupied + 0.4 * noise
         # Idle AGVs: stay first, then storage cells (out of the aisles), then the rest.
         storage = env.is_storage[cand]
@@ -95,25 +108,41 @@ class PIBTPlanner:
     def act(self, env: WarehouseBatch) -> tuple[np.ndarray, np.ndarray | None]:
         if self._env is not env:
             self.reset(env)
-        has = env.target >= 0
+        self._watch.update(env)
+        self.observe(env)
+        dest, order = self.plan(env, range(env.num_envs))
+        return actions_to_cells(env, dest), order
+
+    def observe(self, env: WarehouseBatch) -> None:
+        """Bring the priorities to the current step (once per step, before :meth:`plan`)."""
+        if self._env is not env:
+            self.reset(env)
         new_leg = env.target != self._last_target
         self._prio = np.where(new_leg, 0.0, self._prio + 1.0)
         self._last_target = env.target.copy()
+
+    def plan(self, env: WarehouseBatch, envs: Iterable[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Next cells ``(B, N)`` and commit orders ``(B, N)`` for the environments ``envs``
+        (the others stay, in index order): PIBT as another planner's fallback plans only
+        the environments that it is asked to."""
+        has = env.target >= 0
         prio = np.where(has, self._prio + self._eps, -1.0 + self._eps)
         cells, valid = self._preferences(env)
         fixed = env.status == PICKING
-        dest = np.empty_like(env.pos)
-        order = np.empty_like(env.pos)
+        dest = env.pos.copy()
+        order = np.tile(np.arange(env.n_agents), (env.num_envs, 1))
         pos_all = env.pos.tolist()
         cells = np.where(valid, cells, -1)  # invalid candidates sort last; skipped below
         roots_all = np.argsort(-prio, axis=1, kind="stable").tolist()
         cells_all, fixed_all = cells.tolist(), fixed.tolist()
-        for b in range(env.num_envs):
+        planned = np.zeros(env.num_envs, dtype=bool)
+        for b in envs:
             q = self._plan(pos_all[b], cells_all[b], fixed_all[b], roots_all[b])
             order[b] = commit_order(pos_all[b], q)
             dest[b] = q
-        self._promote_blockers(env, cells[..., 0], dest, has, fixed)
-        return actions_to_cells(env, dest), order
+            planned[b] = True
+        self._promote_blockers(env, cells[..., 0], dest, has & planned[:, None], fixed)
+        return dest, order
 
     def _promote_blockers(
         self,
@@ -204,3 +233,56 @@ class PIBTPlanner:
             if q[i] < 0:
                 pibt(i, -1, 0)
         return q
+
+
+class GridlockRescue:
+    """What greedy and WHCA* do about gridlocks: notice them (:class:`GridlockWatch`) and,
+    with ``recover``, let PIBT plan each environment in one for ``hold`` steps, after which
+    the planner takes over again.
+
+    PIBT never freezes: its priorities rise every step until an AGV gets through, so a few
+    of its steps loosen a knot that the other planners would keep for the rest of the
+    episode. Its priorities are kept current every step (:meth:`PIBTPlanner.observe`), so
+    they are those of a PIBT that had planned all along.
+    """
+
+    def __init__(self, seed: int, steps: int, recover: bool, hold: int) -> None:
+        if not isinstance(recover, bool):
+            raise ValueError(f"recover must be true or false, got {recover!r}")
+        self.watch = GridlockWatch(steps)
+        self.recover = recover
+        self.hold = hold
+        self._pibt = PIBTPlanner(seed=seed, gridlock_steps=steps) if recover else None
+
+    def reset(self, env: WarehouseBatch) -> None:
+        self.watch.reset(env)
+        self._left = np.zeros(env.num_envs, dtype=np.int64)
+        if self._pibt is not None:
+            self._pibt.reset(env)
+
+    def update(self, env: WarehouseBatch) -> np.ndarray:
+        """``(B,)`` bool: the environments PIBT plans this step (call once per step)."""
+        locked = self.watch.update(env)
+        if self._pibt is None:
+            return np.zeros(env.num_envs, dtype=bool)
+        self._pibt.observe(env)
+        self._left = np.where(locked, self.hold, np.maximum(self._left - 1, 0))
+        return self._left > 0
+
+    def plan(
+        self, env: WarehouseBatch, rescue: np.ndarray, actions: np.ndarray, order: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """``actions`` ``(B, N)`` and ``order`` (None: the warehouse's own) with the
+        environments ``rescue`` ``(B,)`` planned by PIBT instead."""
+        if self._pibt is None or not rescue.any():
+            return actions, order
+        envs = np.flatnonzero(rescue)
+        dest, pibt_order = self._pibt.plan(env, envs.tolist())
+        actions = actions.copy()
+        actions[envs] = actions_to_cells(env, dest)[envs]
+        order = (env.order if order is None else order).copy()
+        order[envs] = pibt_order[envs]
+        return actions, order
+
+    def metrics(self, env: WarehouseBatch) -> dict[str, np.ndarray]:
+        return self.watch.metrics(env)

@@ -30,8 +30,10 @@ import random
 import numpy as np
 
 from agvmarl.config import check_seed
-from agvmarl.planners.common import Distances, actions_to_cells, commit_order, episode_seed
+from agvmarl.planners.common import Distances, actions_to_cells, commit_order
+from agvmarl.planners.pibt import GridlockRescue
 from agvmarl.sim.core import PICKING, WarehouseBatch
+from agvmarl.sim.episodes import policy_keys
 
 
 class WHCAPlanner:
@@ -42,13 +44,26 @@ class WHCAPlanner:
         repair_rounds: replans of a step that put boxed-in AGVs first (see ``_plan_env``).
         max_expansions: nodes one A* search may expand; beyond, the deepest partial plan is
             used (a guard for crowded layouts; rarely reached).
-        seed: seed of the tie-breakers (mixed with the episodes' seeds at ``reset``).
+        seed: seed of the tie-breakers (mixed with each environment's seed, episode and step:
+            :func:`~agvmarl.sim.episodes.policy_keys`, so an episode depends on its own seed
+            only).
+        gridlock_steps: no AGV moving for this many steps while one has a task is a gridlock
+            (counted in the episode metrics ``gridlocks`` and ``frozen_steps``).
+        recover: in a gridlock, PIBT plans that warehouse for ``gridlock_steps`` steps
+            (:class:`~agvmarl.planners.pibt.GridlockRescue`); crowded tight layouts can
+            freeze every AGV for the rest of the episode otherwise.
     """
 
     name = "whca"
 
     def __init__(
-        self, window: int = 8, seed: int = 0, repair_rounds: int = 2, max_expansions: int = 512
+        self,
+        window: int = 8,
+        seed: int = 0,
+        repair_rounds: int = 2,
+        max_expansions: int = 512,
+        gridlock_steps: int = 20,
+        recover: bool = True,
     ) -> None:
         if not isinstance(window, int) or window < 1:
             raise ValueError(f"window must be a positive integer, got {window!r}")
@@ -60,6 +75,9 @@ class WHCAPlanner:
         self.repair_rounds = repair_rounds
         self.max_expansions = max_expansions
         self.seed = check_seed(seed)  # 1.5 or -1 is an error, not seed 1
+        self.gridlock_steps = gridlock_steps
+        self.recover = recover
+        self._rescue = GridlockRescue(self.seed, gridlock_steps, recover, hold=gridlock_steps)
         self._env: WarehouseBatch | None = None
 
     def reset(self, env: WarehouseBatch) -> None:
@@ -67,13 +85,14 @@ class WHCAPlanner:
         if self._env is not env:
             self._h: dict[tuple[int, bool], tuple[list[int], list[tuple[int, ...]]]] = {}
         self._env = env
-        rng = episode_seed(env, self.seed)
-        self._py = random.Random(int(rng.integers(2**63)))
+        self._rescue.reset(env)
+        self._py = random.Random(0)  # reseeded per environment and step in act
         self._dist = Distances(env)
         self._leg_start = np.zeros((B, N), dtype=np.int64)
         self._last_target = env.target.copy()
         self._clock = 0
-        self._tie = rng.permuted(np.tile(np.arange(N), (B, 1)), axis=1)  # (B, N) ranks
+        # (B, N) ranks: a random permutation per environment, drawn at the episode's start.
+        self._tie = np.argsort(policy_keys(env, self.seed, "whca.ties", (N,)), axis=1)
         HW = env.n_cells
         passable = env.passable[:HW]
         nbr = env.neighbours[:HW, :4]
@@ -110,12 +129,13 @@ class WHCAPlanner:
         if self._env is not env:
             self.reset(env)
         self._clock += 1
+        rescue = self._rescue.update(env)
         new_leg = env.target != self._last_target
         self._leg_start = np.where(new_leg, self._clock, self._leg_start)
         self._last_target = env.target.copy()
         rot = self._tie
         dest = env.pos.copy()
-        order = np.empty_like(env.pos)
+        order = np.tile(np.arange(env.n_agents), (env.num_envs, 1))
         HW = env.n_cells
         # Planning order: PICKING first, then by leg start (oldest first), idle AGVs last.
         keys = np.where(
@@ -123,7 +143,13 @@ class WHCAPlanner:
             -1,
             np.where(env.target >= 0, self._leg_start, self._clock + 1),
         )
+        # The searches' random salts: one generator per environment and step, seeded from
+        # its own counter-based key, so no environment's draws depend on another's.
+        search_seeds = policy_keys(env, self.seed, "whca.search").tolist()
         for b in range(env.num_envs):
+            if rescue[b]:
+                continue  # PIBT plans it (below)
+            self._py.seed(search_seeds[b])
             pos = env.pos[b].tolist()
             target = env.target[b].tolist()
             loaded = env.loaded[b].tolist()
@@ -134,7 +160,11 @@ class WHCAPlanner:
             q = self._plan_env(b, pos, target, loaded, fixed, has, plan_order, shelf)
             dest[b] = q
             order[b] = commit_order(pos, q)
-        return actions_to_cells(env, dest), order
+        return self._rescue.plan(env, rescue, actions_to_cells(env, dest), order)
+
+    def episode_metrics(self, env: WarehouseBatch) -> dict[str, np.ndarray]:
+        """``gridlocks`` and ``frozen_steps`` of every environment ``(B,)`` so far."""
+        return self._rescue.metrics(env)
 
     def _plan_env(
         self,

@@ -48,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
     config = warehouse_config_from_overrides(args.overrides)
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
-    results = evaluate(RandomPolicy(args.seed), args.layout, args.episodes, args.seed, config)
+    # The policy's draws depend on each episode's own seed: the same seed, the same episode.
+    results = evaluate(RandomPolicy(), args.layout, args.episodes, args.seed, config)
     if args.json:
         print(json.dumps({"episodes": results.episodes, "mean": results.mean}, indent=2))
     else:

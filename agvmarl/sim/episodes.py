@@ -11,22 +11,29 @@ evaluation, heat maps, replays and transfer tables all go through it.
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from agvmarl.config import check_count
+from agvmarl.config import check_count, check_seed
 from agvmarl.errors import ConfigError
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.core import N_ACTIONS, SCALAR_METRICS, WarehouseBatch
 from agvmarl.sim.layout import Layout
+from agvmarl.sim.rng import GOLDEN, keys, mix64
 
 
 @runtime_checkable
 class Policy(Protocol):
-    """What evaluation, heat maps, replays and baselines need of a controller."""
+    """What evaluation, heat maps, replays and baselines need of a controller.
+
+    A policy may also have ``episode_metrics(env) -> {name: (B,) array}``, metrics of its
+    own (the planners' ``gridlocks`` and ``frozen_steps``) that :func:`evaluate` adds to
+    each episode's once the episodes have ended.
+    """
 
     name: str
 
@@ -37,19 +44,49 @@ class Policy(Protocol):
         """``(actions (B, N) int, order (B, N) or None)`` for the current step."""
 
 
+def policy_keys(
+    env: WarehouseBatch, seed: int, stream: str, shape: tuple[int, ...] = ()
+) -> np.ndarray:
+    """``(B, *shape)`` uint64 random keys of a policy's draw named ``stream`` for the current
+    step of every environment.
+
+    Counter-based like the simulator's own draws (:mod:`agvmarl.sim.rng`): a hash of the
+    policy's ``seed``, the environment's seed, episode and step, the stream and the index.
+    So environment b's draws depend on its own episode only, not on the other environments
+    of the batch nor on its place in it, and a policy needs no generator state. The stream
+    name is hashed to a purpose id with the top bit set, apart from the simulator's
+    :class:`~agvmarl.sim.rng.Draw` ids, so a policy's draws never repeat the simulator's.
+    """
+    purpose = zlib.crc32(stream.encode()) | 0x80000000
+    salt = mix64(np.array(int(seed) & 0xFFFFFFFFFFFFFFFF, dtype=np.uint64) + GOLDEN)
+    seeds = mix64(np.asarray(env.seeds, dtype=np.uint64) ^ salt)
+    return keys(seeds, env.episode, env.t, purpose, shape)
+
+
+def policy_uniform(
+    env: WarehouseBatch, seed: int, stream: str, shape: tuple[int, ...] = ()
+) -> np.ndarray:
+    """``(B, *shape)`` floats in [0, 1) from :func:`policy_keys` (53 random bits each)."""
+    return (policy_keys(env, seed, stream, shape) >> np.uint64(11)).astype(np.float64) * 2.0**-53
+
+
 class RandomPolicy:
-    """Uniformly random valid actions, drawn under the sequential mask."""
+    """Uniformly random valid actions, drawn under the sequential mask.
+
+    The scores come from :func:`policy_uniform`, so each environment's episode depends on
+    its own seed (and ``seed``) only, whatever the batch it plays in.
+    """
 
     name = "random"
 
     def __init__(self, seed: int = 0) -> None:
-        self._rng = np.random.default_rng(seed)
+        self.seed = check_seed(seed)
 
     def reset(self, env: WarehouseBatch) -> None:
         return None
 
     def act(self, env: WarehouseBatch) -> tuple[np.ndarray, np.ndarray | None]:
-        scores = self._rng.random((env.num_envs, env.n_agents, N_ACTIONS))
+        scores = policy_uniform(env, self.seed, "random.scores", (env.n_agents, N_ACTIONS))
         actions, _ = env.choose(scores)
         return actions, None
 
@@ -136,10 +173,13 @@ def evaluate(
             frames.append(batch.snapshot(0))
         active &= ~(np.asarray(result.terminated) | np.asarray(result.truncated))
     metrics = batch.episode_metrics()
+    own = getattr(policy, "episode_metrics", None)
+    if callable(own):
+        metrics.update(own(batch))
     visits = metrics.pop("visits", None)
     n = batch.num_envs
     per_episode = [{k: float(v[i]) for k, v in metrics.items()} for i in range(n)]
     return EvalResult(per_episode, None if visits is None else visits.sum(axis=0), frames)
 
 
-__all__ = ["EvalResult", "Policy", "RandomPolicy", "evaluate"]
+__all__ = ["EvalResult", "Policy", "RandomPolicy", "evaluate", "policy_keys", "policy_uniform"]

@@ -1,7 +1,11 @@
 """Golden trajectories: a digest of every step of random-valid and planner episodes.
 
 Recorded before the simulator was split into its modules (issue 13) and kept as the proof
-that refactors leave behaviour bit-identical. ``python tests/golden/trajectories.py`` prints
+that refactors leave behaviour bit-identical. The ``random_*`` cases draw from this file's
+own generator and still hold the digests of then. The planner cases (``pibt_*``,
+``whca_small``, ``greedy_large``) and the CLI JSON files beside this one were recorded anew
+for issue 17, on purpose: the planners' and ``simulate``'s random policy's draws became
+per environment (an episode depends on its own seed only), and planners report gridlocks. ``python tests/golden/trajectories.py`` prints
 the digests; ``--write`` stores them in ``tests/golden/trajectories.json``. The test in
 ``tests/sim/test_golden.py`` recomputes them and compares.
 """

@@ -33,7 +33,7 @@ def checked_run(
     policy: Policy,
     layout: str | Layout,
     num_envs: int,
-    seed: int = 0,
+    seed: int | list[int] = 0,
     config: WarehouseConfig | None = None,
 ) -> CheckedRun:
     """Run one episode in each of ``num_envs`` warehouses, checking every step."""

@@ -42,10 +42,18 @@ def test_cooperative_planners_pass_each_other(planner: str) -> None:
 
 def test_pure_greedy_descent_deadlocks_head_on() -> None:
     # Without giving way, the first head-on meeting ends the episode's deliveries.
-    result = run("greedy", patience=None)
+    result = run("greedy", patience=None, recover=False)
     assert result.violations == dict.fromkeys(result.violations, 0)
     assert (result.second_half == 0).all()
     assert result.deliveries.max() <= 2
+
+
+def test_pure_greedy_descent_recovers_from_the_deadlock_as_a_gridlock() -> None:
+    # The head-on meeting freezes both AGVs: a gridlock, which PIBT resolves for a while.
+    result = run("greedy", patience=None)
+    assert result.violations == dict.fromkeys(result.violations, 0)
+    assert result.overridden == 0
+    assert (result.second_half > 0).all()
 
 
 def test_greedy_that_gives_way_gets_through_but_slower() -> None:

@@ -132,6 +132,8 @@ def test_baseline_cli_writes_a_run_directory(tmp_path, capsys) -> None:
         "idle_fraction",
         "overridden_actions",
         "collisions",
+        "gridlocks",  # planner runs add the gridlocks their planner noticed
+        "frozen_steps",
     ]
     assert len(rows) == 1 and rows[0]["training_step"] == "0"
     assert float(rows[0]["deliveries"]) == pytest.approx(printed["mean"]["deliveries"])
