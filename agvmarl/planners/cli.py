@@ -141,7 +141,8 @@ def run_baseline(args: argparse.Namespace) -> int:
     lock = _claim_out(out, _run_config(args, config, options), args.force)
     try:
         start = time.perf_counter()
-        results = evaluate(planner, layout, args.episodes, first, config)
+        # The planner's gridlock counts join each episode's metrics (JSON, run directory).
+        results = evaluate(planner, layout, args.episodes, first, config).with_policy_metrics()
         wall = time.perf_counter() - start
         mean = results.mean
         _warn_gridlocks(planner, results.episodes, first)

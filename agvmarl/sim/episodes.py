@@ -31,8 +31,8 @@ class Policy(Protocol):
     """What evaluation, heat maps, replays and baselines need of a controller.
 
     A policy may also have ``episode_metrics(env) -> {name: (B,) array}``, metrics of its
-    own (the planners' ``gridlocks`` and ``frozen_steps``) that :func:`evaluate` adds to
-    each episode's once the episodes have ended.
+    own (the planners' ``gridlocks`` and ``frozen_steps``) that :func:`evaluate` asks for
+    once the episodes have ended (:attr:`EvalResult.policy_metrics`).
     """
 
     name: str
@@ -98,12 +98,24 @@ class EvalResult:
     ``episodes``: one dict of metrics per episode (the SPEC §7 scalars for our warehouse,
     what the environment reports otherwise); ``visits``: ``(rows, cols)`` visits summed over
     the episodes (None for an environment without them); ``frames``: snapshots of episode 0
-    (if recorded).
+    (if recorded); ``policy_metrics``: one dict per episode of the policy's own metrics (the
+    planners' ``gridlocks`` and ``frozen_steps``), empty for a policy without any. They stay
+    apart so that every policy's ``episodes`` have the same keys (tables compare them);
+    :meth:`with_policy_metrics` joins them.
     """
 
     episodes: list[dict[str, float]]
     visits: np.ndarray | None = None
     frames: list[dict[str, object]] = field(default_factory=list)
+    policy_metrics: list[dict[str, float]] = field(default_factory=list)
+
+    def with_policy_metrics(self) -> EvalResult:
+        """This result with each episode's policy metrics added to its ``episodes`` entry
+        (and so to :attr:`mean`), as ``agvmarl baseline`` reports them."""
+        if not self.policy_metrics:
+            return self
+        joined = [{**e, **p} for e, p in zip(self.episodes, self.policy_metrics, strict=True)]
+        return EvalResult(joined, self.visits, self.frames)
 
     @property
     def mean(self) -> dict[str, float]:
@@ -173,13 +185,14 @@ def evaluate(
             frames.append(batch.snapshot(0))
         active &= ~(np.asarray(result.terminated) | np.asarray(result.truncated))
     metrics = batch.episode_metrics()
-    own = getattr(policy, "episode_metrics", None)
-    if callable(own):
-        metrics.update(own(batch))
     visits = metrics.pop("visits", None)
     n = batch.num_envs
     per_episode = [{k: float(v[i]) for k, v in metrics.items()} for i in range(n)]
-    return EvalResult(per_episode, None if visits is None else visits.sum(axis=0), frames)
+    own = getattr(policy, "episode_metrics", None)
+    mine = own(batch) if callable(own) else {}
+    per_policy = [{k: float(v[i]) for k, v in mine.items()} for i in range(n)] if mine else []
+    visits_sum = None if visits is None else visits.sum(axis=0)
+    return EvalResult(per_episode, visits_sum, frames, per_policy)
 
 
 __all__ = ["EvalResult", "Policy", "RandomPolicy", "evaluate", "policy_keys", "policy_uniform"]

@@ -5,9 +5,10 @@ that refactors leave behaviour bit-identical. The ``random_*`` cases draw from t
 own generator and still hold the digests of then. The planner cases (``pibt_*``,
 ``whca_small``, ``greedy_large``) and the CLI JSON files beside this one were recorded anew
 for issue 17, on purpose: the planners' and ``simulate``'s random policy's draws became
-per environment (an episode depends on its own seed only), and planners report gridlocks. ``python tests/golden/trajectories.py`` prints
-the digests; ``--write`` stores them in ``tests/golden/trajectories.json``. The test in
-``tests/sim/test_golden.py`` recomputes them and compares.
+per environment (an episode depends on its own seed only), and planners report gridlocks.
+``python tests/golden/trajectories.py`` prints the digests; ``--write`` stores them in
+``tests/golden/trajectories.json``. The test in ``tests/sim/test_golden.py`` recomputes them
+and compares.
 """
 
 from __future__ import annotations

@@ -35,6 +35,13 @@ CONFIG = WarehouseConfig(max_steps=300)
 FROZEN = {"greedy": [11, 12, 13, 14], "whca": [4, 5]}
 
 
+def play(planner: str, seeds: list[int] | int, episodes: int = 0, **options: object) -> list:
+    """Every episode's metrics, the planner's gridlock counts included."""
+    n = episodes or len(seeds)  # type: ignore[arg-type]
+    result = evaluate(make_planner(planner, **options), TIGHT, n, seeds, CONFIG)
+    return result.with_policy_metrics().episodes
+
+
 def _state(pos: list[int], target: int = 5, status: int = WAITING) -> SimpleNamespace:
     """A one-environment stand-in for the warehouse: what GridlockWatch reads."""
     n = len(pos)
@@ -80,20 +87,19 @@ def test_the_last_step_counts_and_metrics_change_nothing() -> None:
 @pytest.mark.parametrize("planner", ["greedy", "whca"])
 def test_without_recovery_the_tight_layout_freezes(planner: str) -> None:
     seeds = FROZEN[planner]
-    result = evaluate(make_planner(planner, recover=False), TIGHT, len(seeds), seeds, CONFIG)
-    for episode in result.episodes:
+    frozen = play(planner, seeds, recover=False)
+    for episode in frozen:
         assert episode["gridlocks"] >= 1
         assert episode["frozen_steps"] >= 130  # frozen for much of the episode, up to its end
     if planner == "greedy":
-        assert [e["deliveries"] for e in result.episodes] == [0.0] * len(seeds)
+        assert [e["deliveries"] for e in frozen] == [0.0] * len(seeds)
 
 
 @pytest.mark.parametrize("planner", ["greedy", "whca"])
 def test_with_recovery_deliveries_continue(planner: str) -> None:
     seeds = FROZEN[planner]
-    frozen = evaluate(make_planner(planner, recover=False), TIGHT, len(seeds), seeds, CONFIG)
-    result = evaluate(make_planner(planner), TIGHT, len(seeds), seeds, CONFIG)
-    for before, after in zip(frozen.episodes, result.episodes, strict=True):
+    frozen, recovered = play(planner, seeds, recover=False), play(planner, seeds)
+    for before, after in zip(frozen, recovered, strict=True):
         assert after["gridlocks"] >= 1  # still noticed and reported...
         # ...but each lasts its 20 steps only: PIBT moves AGVs at once.
         assert after["frozen_steps"] == 20 * after["gridlocks"]
@@ -108,9 +114,9 @@ def test_with_recovery_deliveries_continue(planner: str) -> None:
 
 
 def test_pibt_does_not_freeze_there() -> None:
-    result = evaluate(make_planner("pibt"), TIGHT, 6, 0, CONFIG)
-    assert [e["gridlocks"] for e in result.episodes] == [0.0] * 6
-    assert min(e["deliveries"] for e in result.episodes) >= 25
+    episodes = play("pibt", 0, episodes=6)
+    assert [e["gridlocks"] for e in episodes] == [0.0] * 6
+    assert min(e["deliveries"] for e in episodes) >= 25
 
 
 def test_gridlock_options_are_checked() -> None:

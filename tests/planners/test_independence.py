@@ -56,11 +56,11 @@ def test_an_episode_depends_on_its_own_seed_only(
 @pytest.mark.parametrize("name", ["random", *planner_names()])
 def test_an_episode_has_the_same_metrics_whatever_the_batch(name: str) -> None:
     config = WarehouseConfig(max_steps=80)
-    alone = evaluate(_policy(name), "small", 1, [SEED], config).episodes[0]
+    alone = evaluate(_policy(name), "small", 1, [SEED], config).with_policy_metrics().episodes[0]
     for episodes in (2, 3):
         first = SEED - episodes + 1  # seed SEED comes last
-        batch = evaluate(_policy(name), "small", episodes, first, config).episodes
-        assert batch[-1] == alone
+        batch = evaluate(_policy(name), "small", episodes, first, config)
+        np.testing.assert_equal(batch.with_policy_metrics().episodes[-1], alone)
 
 
 def test_the_policy_seed_changes_the_draws() -> None:

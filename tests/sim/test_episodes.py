@@ -118,3 +118,38 @@ def test_play_until_every_episode_has_ended_or_max_steps() -> None:
     assert [e["episode_length"] for e in result.episodes] == [1.0, 2.0, 3.0, 4.0]
     evaluate(_Stop(), make, 4, max_steps=2)  # type: ignore[arg-type]
     assert envs[-1].steps == 2
+
+
+class _Counting(_Stop):
+    """A policy with metrics of its own: the steps it acted, per environment."""
+
+    def reset(self, env: object) -> None:
+        self.acted = 0
+
+    def act(self, env: _Staggered) -> tuple[np.ndarray, None]:
+        self.acted += 1
+        return super().act(env)
+
+    def episode_metrics(self, env: _Staggered) -> dict[str, np.ndarray]:
+        return {"acted": np.full(env.num_envs, float(self.acted))}
+
+
+def test_a_policys_own_metrics_stay_apart_until_joined() -> None:
+    result = evaluate(_Counting(), _Staggered, 2)  # type: ignore[arg-type]
+    assert result.episodes == [{"episode_length": 1.0}, {"episode_length": 2.0}]
+    assert result.policy_metrics == [{"acted": 2.0}, {"acted": 2.0}]
+    joined = result.with_policy_metrics()
+    assert joined.episodes == [
+        {"episode_length": 1.0, "acted": 2.0},
+        {"episode_length": 2.0, "acted": 2.0},
+    ]
+    assert joined.mean == {"episode_length": 1.5, "acted": 2.0}
+    plain = evaluate(_Stop(), _Staggered, 2)  # type: ignore[arg-type]
+    assert plain.policy_metrics == [] and plain.with_policy_metrics() is plain
+
+
+def test_random_policy_episodes_do_not_depend_on_the_batch() -> None:
+    alone = evaluate(RandomPolicy(), "small", 1, seed=[8], config=CONFIG).episodes[0]
+    for seeds in ([8, 1, 2], [1, 8, 2], [1, 2, 8]):
+        batch = evaluate(RandomPolicy(), "small", 3, seed=seeds, config=CONFIG).episodes
+        np.testing.assert_equal(batch[seeds.index(8)], alone)  # NaN path lengths too

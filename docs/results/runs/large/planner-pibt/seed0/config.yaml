@@ -13,7 +13,8 @@ env:
   max_steps: 500
   agent_order: random
   idle: stay
-  distance: manhattan
+  observation: paper
+  reward: paper
   state: visits
   state_size: 20
   view_size: 9
