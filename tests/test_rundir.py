@@ -21,7 +21,9 @@ def test_the_kept_results_read_with_the_shared_columns_and_states() -> None:
         config = rundir.read_config(run_dir)
         assert ("planner" in config) != ("algo" in config), run_dir
         columns = rundir.read_metrics(rundir.files(run_dir).metrics)
-        assert tuple(columns) == rundir.METRIC_COLUMNS, run_dir
+        # Planner runs add the gridlock counts of their planners (issue 17).
+        kind = rundir.PLANNER_METRIC_COLUMNS if "planner" in config else rundir.METRIC_COLUMNS
+        assert tuple(columns) == kind, run_dir
         assert rundir.read_status(run_dir)["state"] in rundir.STATES, run_dir
 
 

@@ -44,7 +44,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Run a classical route planner in the warehouse for full episodes "
         "and print the mean SPEC §7 metrics. --seed K is the run's seed: its E episodes use "
         "the environment seeds K*E .. K*E+E-1, so runs with different seeds share no episode "
-        "(E = --episodes).",
+        "(E = --episodes). An episode in which no AGV moved for the planner's gridlock_steps "
+        "steps (default 20) while tasks waited is a gridlock: counted in the metrics and "
+        "named on stderr; greedy and whca then let PIBT plan for as many steps "
+        "(--option recover=false: not).",
     )
     p.add_argument("--planner", required=True, help=f"one of {', '.join(planner_names())}")
     p.add_argument("--layout", default="small", help="built-in name or layout file")

@@ -31,7 +31,8 @@ class GreedyPlanner:
 
     ``gridlock_steps``: no AGV moving for this many steps while one has a task is a gridlock
     (counted in the episode metrics ``gridlocks`` and ``frozen_steps``); with ``recover``,
-    PIBT then plans that warehouse for ``gridlock_steps`` steps (:class:`GridlockRescue`).
+    PIBT then plans that warehouse for ``gridlock_steps`` steps
+    (:class:`~agvmarl.planners.pibt.GridlockRescue`).
     Tight layouts crowded with AGVs freeze pure greedy moves for good otherwise.
 
     The tie-breakers are drawn per environment and step (``seed`` mixed in:

@@ -154,3 +154,21 @@ def test_baseline_warns_once_per_episode_and_records_gridlocks(tmp_path, capsys)
     assert main([*argv[:-2], "--json"]) == 0
     err = capsys.readouterr().err
     assert err.count("PIBT planned for 20 steps each time") == 3
+
+
+def test_a_planner_run_from_before_the_gridlock_columns_still_reads(tmp_path) -> None:
+    from agvmarl.experiments.runs import final_values, read_run
+
+    out = tmp_path / "run"
+    argv = ["baseline", "--planner", "pibt", "--episodes", "1", "--set", "max_steps=30"]
+    assert main([*argv, "--out", str(out)]) == 0
+    new = read_run(out)
+    assert final_values(new, "gridlocks") == 0.0
+    # The metrics.csv of an older planner run: the SPEC §7 columns only.
+    path = rundir.files(out).metrics
+    with path.open() as fh:
+        (row,) = list(csv.DictReader(fh))
+    rundir.write_metrics(out, rundir.METRIC_COLUMNS, [row])
+    old = read_run(out)
+    assert "gridlocks" not in old.metrics
+    assert final_values(old, "deliveries") == final_values(new, "deliveries")

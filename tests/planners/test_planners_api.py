@@ -118,7 +118,8 @@ def test_baseline_cli_writes_a_run_directory(tmp_path, capsys) -> None:
         assert [r["seed"] for r in csv.DictReader(fh)] == ["6", "7"]
     config = WarehouseConfig(max_steps=60)
     direct = evaluate(make_planner("whca", window=4), "small", 2, seed=6, config=config)
-    assert printed["episodes"] == direct.episodes
+    # The planner's gridlock counts join the episodes' metrics in what baseline reports.
+    assert printed["episodes"] == direct.with_policy_metrics().episodes
     with (out / "metrics.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert list(rows[0]) == [
