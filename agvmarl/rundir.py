@@ -127,6 +127,11 @@ BOOKKEEPING_COLUMNS = ("training_step", "env_steps", "wall_time_s")
 # The columns of a warehouse run's metrics.csv: the bookkeeping, then the SPEC §7 scalars.
 # (A learner on another environment has that environment's metrics after the bookkeeping.)
 METRIC_COLUMNS = (*BOOKKEEPING_COLUMNS, *SCALAR_METRICS)
+# What planner runs report after those, in metrics.csv and episodes.csv: the gridlocks their
+# planners notice (agvmarl.planners.common.GridlockWatch). Planner runs written before these
+# existed lack the columns; their cells read as absent (NaN), and figures do not plot them.
+PLANNER_METRICS = ("gridlocks", "frozen_steps")
+PLANNER_METRIC_COLUMNS = (*METRIC_COLUMNS, *PLANNER_METRICS)
 
 
 def _cell(value: Any, digits: int | None) -> str:
@@ -341,14 +346,15 @@ def read_episodes(path: str | Path) -> dict[str, np.ndarray]:
 def write_episodes(
     run_dir: str | Path, first_seed: int, episodes: Sequence[Mapping[str, float]]
 ) -> None:
-    """Write a planner run's ``episodes.csv`` (:data:`EPISODE_COLUMNS`): its one evaluation
-    at training step 0, episode ``i`` played on seed ``first_seed + i``."""
+    """Write a planner run's ``episodes.csv`` (:data:`EPISODE_COLUMNS`, then the
+    :data:`PLANNER_METRICS`): its one evaluation at training step 0, episode ``i`` played on
+    seed ``first_seed + i``."""
     rows = [
         {"training_step": 0, "env_steps": 0, "episode": i, "seed": first_seed + i, **ep}
         for i, ep in enumerate(episodes)
     ]
     files(run_dir).episodes.unlink(missing_ok=True)
-    append_episodes(run_dir, EPISODE_COLUMNS, rows)
+    append_episodes(run_dir, (*EPISODE_COLUMNS, *PLANNER_METRICS), rows)
 
 
 # --------------------------------------------------------------------------------- status
@@ -607,6 +613,8 @@ __all__ = [
     "MAX_RUN_SEED",
     "METRICS_FILE",
     "METRIC_COLUMNS",
+    "PLANNER_METRICS",
+    "PLANNER_METRIC_COLUMNS",
     "MODEL_FILE",
     "SEED_STRIDE",
     "STATES",
