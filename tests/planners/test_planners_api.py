@@ -14,7 +14,14 @@ import yaml
 from agvmarl.cli import main
 from agvmarl.errors import ConfigError
 from agvmarl.experiments.sources import load_policy
-from agvmarl.planners import GreedyPlanner, PIBTPlanner, WHCAPlanner, make_planner, planner_names
+from agvmarl.planners import (
+    PLANNERS,
+    GreedyPlanner,
+    PIBTPlanner,
+    WHCAPlanner,
+    make_planner,
+    planner_names,
+)
 from agvmarl.planners.common import ACTION_FOR, actions_to_cells, commit_order
 from agvmarl.planners.whca import resolve_first_steps
 from agvmarl.sim.config import WarehouseConfig
@@ -77,7 +84,7 @@ def test_resolve_first_steps() -> None:
     assert resolve_first_steps(pos, dest) == [1, 2, 3, 4, 6, 7]
 
 
-@pytest.mark.parametrize("planner", ["greedy", "whca", "pibt"])
+@pytest.mark.parametrize("planner", list(PLANNERS))  # every registry entry
 def test_same_seeds_same_trajectory(planner: str) -> None:
     config = WarehouseConfig(max_steps=120)
     a = evaluate(make_planner(planner), "small", episodes=3, seed=5, config=config)

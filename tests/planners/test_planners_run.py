@@ -8,14 +8,13 @@ import functools
 import numpy as np
 import pytest
 
-from agvmarl.planners import make_planner
+from agvmarl.planners import PLANNERS, make_planner
 from agvmarl.planners.bound import throughput_bound
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.layout import generate_layout
 
 from .checking import CheckedRun, checked_run
 
-PLANNERS = ("greedy", "whca", "pibt")
 # A generated warehouse where stations take one task at a time, so that most AGVs are idle
 # (WAITING without a target), parked on shelves and in the way of the working ones.
 GENERATED = generate_layout(block_rows=3, block_cols=3, stations=2, chargers=6, seed=3)
