@@ -127,8 +127,29 @@ def algo_label(config: Mapping[str, Any]) -> str | None:
     return None if algo is None else str(algo)
 
 
+def check_path_name(name: str, what: str, source: Path) -> str:
+    """``name`` if it can be one folder or file-name part: ``collect``, ``plot`` and
+    ``reproduce`` build paths from run files' algorithm and layout names, so a name from a
+    run directory received from elsewhere must not climb out of the destination (``..``,
+    ``a/b``), hide itself (``.x``) or hold control characters. AgvmarlError naming it."""
+    bad = (
+        not name
+        or name in (".", "..")
+        or name.startswith(".")
+        or any(sep in name for sep in ("/", "\\", os.sep))
+        or any(ord(ch) < 32 or ord(ch) == 127 for ch in name)
+    )
+    if bad:
+        raise AgvmarlError(
+            f"{source}: {what} {name!r} cannot name a folder or file (it would leave the "
+            "destination, hide the file, or holds a path separator or control character)"
+        )
+    return name
+
+
 def read_run(run_dir: str | Path) -> Run:
-    """Read one run directory; AgvmarlError when it is not one."""
+    """Read one run directory; AgvmarlError when it is not one (or when its algorithm or
+    layout name could not be a path component: see :func:`check_path_name`)."""
     run_dir = Path(run_dir)
     config = rundir.read_config(run_dir)
     # Fall back on the sweep's folder names runs/<layout>/<algo>/seed<k> for missing keys.
@@ -146,13 +167,16 @@ def read_run(run_dir: str | Path) -> Run:
         seed = int(parts[-1][4:])
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
         raise AgvmarlError(f"{run_dir}/config.yaml: seed must be an integer, got {seed!r}")
+    config_path = rundir.files(run_dir).config
+    algo = check_path_name(str(algo), "algorithm", config_path)
+    layout = check_path_name(layout_name(layout), "layout name", config_path)
     metrics_path = rundir.files(run_dir).metrics
     metrics = rundir.read_metrics(metrics_path) if metrics_path.is_file() else {}
     return Run(
         run_dir,
         config,
         algo,
-        layout_name(layout),
+        layout,
         None if seed is None else int(seed),
         rundir.read_status(run_dir),
         metrics,

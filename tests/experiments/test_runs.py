@@ -166,3 +166,33 @@ def test_a_run_with_a_replaced_warehouse_option_is_refused_by_name() -> None:
     with pytest.raises(ConfigError, match="distance was replaced"):
         warehouse_config({"algo": "iql", "env": {"distance": "shortest"}})
     assert warehouse_config({"env": {"pick_steps": 4}}).pick_steps == 4
+
+
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("algo", "../../../x"),
+        ("algo", "a/b"),
+        ("algo", ".."),
+        ("algo", ".hidden"),
+        ("algo", "tab\there"),
+        ("layout", ".."),
+    ],
+)
+def test_collect_refuses_names_that_leave_the_destination(tmp_path, key, value):
+    from agvmarl.cli import main
+    from agvmarl.experiments.runs import collect_runs
+
+    src, dest = tmp_path / "deep" / "er" / "src", tmp_path / "deep" / "er" / "dest"
+    config = {"algo": "iql", "layout": "small", "seed": 0, key: value}
+    write_run(src / "r", config, [{"training_step": 0, "deliveries": 1.0}])
+    with pytest.raises(AgvmarlError, match="cannot name a folder or file"):
+        collect_runs(src, dest)
+    assert main(["collect", str(src), str(dest)]) == 2  # one line, no traceback
+    written = {p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file()}
+    assert all(p.parts[:4] == ("deep", "er", "src", "r") for p in written), written
+
+
+def test_a_layout_file_path_in_a_run_names_its_stem(tmp_path):
+    write_run(tmp_path / "r", {"algo": "iql", "layout": "../maps/w.txt", "seed": 0}, [{"a": 1.0}])
+    assert read_run(tmp_path / "r").layout == "w"
