@@ -20,7 +20,8 @@ def test_a_planner_run_writes_the_learners_columns(tmp_path: Path, capsys) -> No
     assert main([*argv, "--set", "max_steps=20", "--out", str(out), "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
     header = rundir.files(out).episodes.read_text().splitlines()[0].split(",")
-    assert tuple(header) == rundir.EPISODE_COLUMNS
+    # the learners' columns, then what only planners measure (gridlocks)
+    assert tuple(header) == (*rundir.EPISODE_COLUMNS, *rundir.PLANNER_METRICS)
     episodes = rundir.read_episodes(rundir.files(out).episodes)
     assert episodes["training_step"].tolist() == [0, 0, 0] == episodes["env_steps"].tolist()
     assert episodes["seed"].tolist() == [6, 7, 8] and episodes["episode"].tolist() == [0, 1, 2]

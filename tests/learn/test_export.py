@@ -125,7 +125,7 @@ def test_dict_policy_plays_a_pettingzoo_episode_with_valid_actions(run: Path) ->
             assert observations[agent]["action_mask"][action] == 1, (steps, agent, action)
         observations, _, _, _, infos = env.step(actions)
         steps += 1
-    assert steps == 30 and "episode" in next(iter(infos.values()))
+    assert steps == 30 and next(iter(infos.values()))["episode_length"] == 30
 
 
 def test_dict_policy_scores_like_the_runs_policy_and_keeps_a_state_per_agent(run: Path) -> None:
