@@ -67,6 +67,7 @@ class TrainConfig:
     agent_id: bool = opt(False, "append a one-hot agent id to the encoded observation")
     state_channels: list[int] = opt([8, 16], "conv layers of the state encoder, 3x3, stride 2")
     state_embed: int = opt(64, "state encoding fed to the hypernetworks")
+    state_pool: int = opt(0, "state encoder: average its last map to at most this side; 0: off")
     mixing_embed: int = opt(32, "width of the QMIX mixing layer")
     hypernet_hidden: int = opt(64, "hidden layer of the hypernetworks (0: linear hypernets)")
 
@@ -133,6 +134,7 @@ class TrainConfig:
             "chunk_len",
             "burn_in",
             "hypernet_hidden",
+            "state_pool",
             "epsilon_anneal_steps",
             "threads",
             "learning_starts",

@@ -33,6 +33,8 @@ class MixerSizes(Protocol):
     @property
     def state_embed(self) -> int: ...
     @property
+    def state_pool(self) -> int: ...
+    @property
     def mixing_embed(self) -> int: ...
     @property
     def hypernet_hidden(self) -> int: ...
@@ -60,10 +62,14 @@ class QMixer(nn.Module):
 
     Args:
         n_agents: N.
-        state_shape: shape of one global state, e.g. ``(1, 20, 20)``; images are encoded by
-            3x3 stride-2 convolutions, vectors by a linear layer.
+        state_shape: shape of one global state, e.g. ``(1, 20, 20)``, any height and width;
+            images are encoded by 3x3 stride-2 convolutions, vectors by a linear layer
+            (:class:`~agvmarl.learn.networks.Encoder`).
         state_channels: conv channels of the state encoder.
         state_embed: width of the state encoding that feeds every hypernetwork.
+        state_pool: average the encoder's last feature map to at most this side (0: no
+            pooling; its linear layer then has ``16 * 24 * 24 = 9216`` inputs for a
+            100x100 state with the default channels).
         mixing_embed: E, the width of the mixing layer.
         hypernet_hidden: hidden width of the weight hypernetworks (0: linear).
     """
@@ -76,11 +82,14 @@ class QMixer(nn.Module):
         state_embed: int = 64,
         mixing_embed: int = 32,
         hypernet_hidden: int = 64,
+        state_pool: int = 0,
     ) -> None:
         super().__init__()
         self.n_agents, self.embed = n_agents, mixing_embed
         self.state_shape = tuple(int(s) for s in state_shape)
-        self.state_encoder = Encoder(self.state_shape, state_channels, state_embed, stride=2)
+        self.state_encoder = Encoder(
+            self.state_shape, state_channels, state_embed, stride=2, pool=state_pool
+        )
         self.hyper_w1 = _hyper(state_embed, hypernet_hidden, n_agents * mixing_embed)
         self.hyper_b1 = nn.Linear(state_embed, mixing_embed)
         self.hyper_w2 = _hyper(state_embed, hypernet_hidden, mixing_embed)
@@ -98,6 +107,7 @@ class QMixer(nn.Module):
             state_embed=cfg.state_embed,
             mixing_embed=cfg.mixing_embed,
             hypernet_hidden=cfg.hypernet_hidden,
+            state_pool=cfg.state_pool,
         )
 
     def weights(self, state: torch.Tensor) -> tuple[torch.Tensor, ...]:

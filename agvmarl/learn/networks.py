@@ -27,15 +27,38 @@ def image_shape(shape: Sequence[int]) -> tuple[int, int, int] | None:
     return None
 
 
+def conv_sizes(h: int, w: int, n_layers: int, stride: int) -> list[tuple[int, int]]:
+    """``(h, w)`` of the feature maps after each 3x3 convolution (no padding, ``stride``)
+    of an ``h x w`` input, stopping early where a map is too small for another 3x3 (side
+    < 3): what :class:`Encoder` builds, and so the width of its linear layer."""
+    sizes = []
+    for _ in range(n_layers):
+        if min(h, w) < 3:
+            break
+        h, w = (h - 3) // stride + 1, (w - 3) // stride + 1
+        sizes.append((h, w))
+    return sizes
+
+
 class Encoder(nn.Module):
     """Maps an observation (or state) to a feature vector.
 
-    Images: 3x3 convolutions (``stride`` each) with ReLU, then a linear layer with ReLU.
-    Vectors: one linear layer with ReLU. Input ``(M, *shape)`` float32 -> ``(M, out_dim)``.
+    Images ``(C, H, W)``, any H and W: 3x3 convolutions (``stride`` each, no padding; fewer
+    than ``channels`` names where the map gets too small, :func:`conv_sizes`) with ReLU,
+    then a linear layer with ReLU from the flattened last map. ``pool > 0`` first averages
+    that map over blocks of ``ceil(side / pool)`` cells, to at most ``pool x pool``, so the
+    linear layer stops growing with the input (no layer is added where the map is already
+    that small). Vectors: one linear layer with ReLU. Input ``(M, *shape)`` float32 ->
+    ``(M, out_dim)``.
     """
 
     def __init__(
-        self, shape: Sequence[int], channels: Sequence[int], out_dim: int, stride: int = 1
+        self,
+        shape: Sequence[int],
+        channels: Sequence[int],
+        out_dim: int,
+        stride: int = 1,
+        pool: int = 0,
     ) -> None:
         super().__init__()
         self.shape = tuple(int(s) for s in shape)
@@ -44,11 +67,18 @@ class Encoder(nn.Module):
         layers: list[nn.Module] = []
         if img is not None:
             c, h, w = img
-            for out in channels:
-                if min(h, w) < 3:
-                    break  # too small for another 3x3 convolution
+            sizes = conv_sizes(h, w, len(channels), stride)
+            for out in channels[: len(sizes)]:
                 layers += [nn.Conv2d(c, out, 3, stride=stride), nn.ReLU(inplace=True)]
-                c, h, w = out, (h - 3) // stride + 1, (w - 3) // stride + 1
+                c = out
+            if sizes:
+                h, w = sizes[-1]
+            if pool > 0 and max(h, w) > pool:
+                # Blocks, not nn.AdaptiveAvgPool2d: the same averages where the side divides,
+                # and a deterministic backward pass on CUDA.
+                kernel = (-(-h // pool), -(-w // pool))
+                layers.append(nn.AvgPool2d(kernel, ceil_mode=True))
+                h, w = -(-h // kernel[0]), -(-w // kernel[1])
             layers.append(nn.Flatten())
             flat = c * h * w
             self.image = img

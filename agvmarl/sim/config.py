@@ -4,13 +4,20 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from agvmarl.config import from_mapping, nest, opt, parse_override, warehouse_key
-from agvmarl.errors import ConfigError
+from agvmarl.errors import ConfigError, LayoutError
 from agvmarl.limits import MAX_STEPS, check_at_most
 from agvmarl.sim.observe import OBSERVATIONS, STATES
 from agvmarl.sim.rewards import REWARDS
+
+if TYPE_CHECKING:
+    from agvmarl.sim.layout import Layout
+
+# The paper's global state is a 20x20 grid (SPEC §5): layouts that fit keep exactly it, so
+# networks trained on them and their results stay valid; larger layouts get their own size.
+STATE_MIN_SIDE = 20
 
 
 @dataclass(frozen=True)
@@ -50,7 +57,11 @@ class WarehouseConfig:
     )
     reward: str = opt("paper", f"reward (sim.rewards.REWARDS): {', '.join(REWARDS)}")
     state: str = opt("visits", f"global state (sim.observe.STATES): {', '.join(STATES)}")
-    state_size: int = opt(20, "side of the global state's grid (>= the layout's rows, cols)")
+    state_size: int | None = opt(
+        None,
+        "side of the global state's square grid (>= the layout's rows, cols); "
+        f"null: max({STATE_MIN_SIDE}, rows) x max({STATE_MIN_SIDE}, cols)",
+    )
     view_size: int = opt(9, "side of an AGV's local view (odd)")
 
     def validate(self) -> None:
@@ -63,7 +74,7 @@ class WarehouseConfig:
             "view_size",
         ):
             value = getattr(self, key)
-            if value is None and key in ("n_agents", "station_capacity"):
+            if value is None and key in ("n_agents", "station_capacity", "state_size"):
                 continue
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ConfigError(f"{key} must be an integer, got {value!r}")
@@ -76,7 +87,7 @@ class WarehouseConfig:
         if self.max_steps < 1:
             raise ConfigError(f"max_steps must be >= 1, got {self.max_steps}")
         check_at_most(self.max_steps, MAX_STEPS, "max_steps", "agvmarl.limits.MAX_STEPS")
-        if self.state_size < 1:
+        if self.state_size is not None and self.state_size < 1:
             raise ConfigError(f"state_size must be >= 1, got {self.state_size}")
         if self.view_size < 1 or self.view_size % 2 == 0:
             raise ConfigError(f"view_size must be a positive odd number, got {self.view_size}")
@@ -88,6 +99,24 @@ class WarehouseConfig:
 
     def __post_init__(self) -> None:
         self.validate()
+
+    def state_grid(self, layout: Layout) -> tuple[int, int]:
+        """``(rows, cols)`` of the global state's grid for ``layout`` (placed at its top-left
+        corner): ``state_size`` squared, or with ``state_size=None`` the paper's 20x20 grid
+        grown to the layout's rows and columns where they exceed 20 (so every layout of at
+        most 20x20 has today's ``(C, 20, 20)`` state). LayoutError when an explicit
+        ``state_size`` is smaller than the layout."""
+        if self.state_size is None:
+            return max(STATE_MIN_SIDE, layout.rows), max(STATE_MIN_SIDE, layout.cols)
+        side = self.state_size
+        if layout.rows > side or layout.cols > side:
+            raise LayoutError(
+                layout.name,
+                f"layout is {layout.rows}x{layout.cols}, larger than the {side}x{side} state "
+                f"grid of state_size={side} (set state_size >= {max(layout.rows, layout.cols)},"
+                " or null: the grid follows the layout)",
+            )
+        return side, side
 
 
 def registry_options() -> dict[str, tuple[str, ...]]:

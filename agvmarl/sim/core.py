@@ -129,7 +129,8 @@ def memory_estimate(layout: Layout, num_envs: int, config: WarehouseConfig) -> d
     # stand here" planes per environment (agvmarl.sim.observe.LocalView).
     parts["observation planes"] = 4 * planes[view.distance] + num_envs * 8 * P * 4
     obs_floats = getattr(view, "channels", 2) * v * v
-    state_floats = STATES[config.state].channels * config.state_size**2
+    state_rows, state_cols = config.state_grid(layout)
+    state_floats = STATES[config.state].channels * state_rows * state_cols
     # Per environment: 3 flags and 3 int64 per cell (visits, occupancy, a mask's scratch),
     # ~20 int64 per AGV, and one observations() and state() output.
     per_env = 27 * cells1 + 160 * n_agents + 4 * (n_agents * obs_floats + state_floats)
@@ -163,12 +164,7 @@ class WarehouseBatch:
             raise LayoutError(
                 lay.name, f"{N} AGVs need {N} charging cells 'C', the layout has {lay.n_chargers}"
             )
-        if lay.rows > base.state_size or lay.cols > base.state_size:
-            raise LayoutError(
-                lay.name,
-                f"layout is {lay.rows}x{lay.cols}, larger than the "
-                f"{base.state_size}x{base.state_size} state grid (set state_size)",
-            )
+        state_grid = base.state_grid(lay)  # LayoutError if an explicit state_size is too small
         # Before the tables are built: a layout or batch that would not fit is refused at once.
         check_memory(
             memory_estimate(lay, B, base),
@@ -202,7 +198,7 @@ class WarehouseBatch:
         self.observer = view_class(g, self.distances[view_class.distance], B, N, base.view_size)
         self.global_state = STATES[base.state]
         self.obs_shape = self.observer.shape
-        self.state_shape = (self.global_state.channels, base.state_size, base.state_size)
+        self.state_shape = (self.global_state.channels, *state_grid)
         self._allocate(B, N)
         self.reset()
 

@@ -230,7 +230,9 @@ OBSERVATIONS: dict[str, type[Observation]] = {
 @dataclass(frozen=True)
 class GlobalState:
     """A global-state builder: ``fill(env, out)`` writes ``channels`` planes into ``out``
-    ``(B, channels, S, S)`` float32 (zeros on entry; the layout at the top-left corner)."""
+    ``(B, channels, Hs, Ws)`` float32 (zeros on entry; the layout's ``H x W`` cells at the
+    top-left corner, ``Hs >= H``, ``Ws >= W``: the grid of
+    :meth:`~agvmarl.sim.config.WarehouseConfig.state_grid`, not necessarily square)."""
 
     channels: int
     fill: Callable[[WarehouseState, np.ndarray], None]

@@ -75,8 +75,10 @@ def test_layout_larger_than_state_grid(tmp_path: Path) -> None:
     assert str(info.value).startswith(path)
     big = generate_layout(block_rows=6, block_cols=2)  # 21 rows > 20
     with pytest.raises(LayoutError, match="state"):
-        WarehouseBatch(big)
+        WarehouseBatch(big, state_size=20)
     WarehouseBatch(big, state_size=21)
+    # By default the state grid grows to the layout (issue 15; tests/sim/test_any_layout.py).
+    assert WarehouseBatch(big).state_shape == (1, 21, 20)
 
 
 def test_missing_layout_file(tmp_path: Path) -> None:
