@@ -32,7 +32,7 @@ For N AGVs seeing v × v cells:
 * :meth:`WarehouseGymEnv.action_masks`: ``(N, 5)`` bool, the actions valid in the current
   state (the PettingZoo env's ``action_mask``). EPyMARL's ``gymma`` reads no masks: it offers
   every action.
-* ``n_agents``, and :meth:`WarehouseGymEnv.state`, the global state ``(C, S, S)`` (SPEC §5).
+* ``n_agents``, and :meth:`WarehouseGymEnv.state`, the global state ``(C, Hs, Ws)`` (SPEC §5).
 
 Built on :func:`agvmarl.parallel_env`, so it plays exactly the PettingZoo env's episodes.
 """
@@ -146,7 +146,7 @@ class WarehouseGymEnv(gymnasium.Env):
         return self._masks.copy()
 
     def state(self) -> np.ndarray:
-        """The global state ``(C, S, S)`` float32 (SPEC §5)."""
+        """The global state ``(C, Hs, Ws)`` float32 (SPEC §5)."""
         return self._env.state()
 
     def render(self) -> np.ndarray | str | None:  # type: ignore[override]

@@ -129,7 +129,7 @@ class _WarehouseMixin:
         self.core.reset(seed=seed)
 
     def state(self) -> np.ndarray:
-        """Global state ``(C, S, S)`` float32 (SPEC §5), i.e. ``core.state()[0]``."""
+        """Global state ``(C, Hs, Ws)`` float32 (SPEC §5), i.e. ``core.state()[0]``."""
         return self.core.state()[0]
 
     def _agent_infos(

@@ -17,7 +17,7 @@ if TYPE_CHECKING:
 
 # The paper's global state is a 20x20 grid (SPEC §5): layouts that fit keep exactly it, so
 # networks trained on them and their results stay valid; larger layouts get their own size.
-STATE_MIN_SIDE = 20
+PAPER_STATE_SIDE = 20
 
 
 @dataclass(frozen=True)
@@ -59,8 +59,8 @@ class WarehouseConfig:
     state: str = opt("visits", f"global state (sim.observe.STATES): {', '.join(STATES)}")
     state_size: int | None = opt(
         None,
-        "side of the global state's square grid (>= the layout's rows, cols); "
-        f"null: max({STATE_MIN_SIDE}, rows) x max({STATE_MIN_SIDE}, cols)",
+        "side of the global state's square grid (>= the layout's rows, cols); null: "
+        f"{PAPER_STATE_SIDE}x{PAPER_STATE_SIDE} if the layout fits, else its rows x cols",
     )
     view_size: int = opt(9, "side of an AGV's local view (odd)")
 
@@ -101,13 +101,15 @@ class WarehouseConfig:
         self.validate()
 
     def state_grid(self, layout: Layout) -> tuple[int, int]:
-        """``(rows, cols)`` of the global state's grid for ``layout`` (placed at its top-left
-        corner): ``state_size`` squared, or with ``state_size=None`` the paper's 20x20 grid
-        grown to the layout's rows and columns where they exceed 20 (so every layout of at
-        most 20x20 has today's ``(C, 20, 20)`` state). LayoutError when an explicit
-        ``state_size`` is smaller than the layout."""
+        """``(rows, cols)`` of the global state's grid for ``layout``, which sits at its
+        top-left corner (SPEC §5): ``state_size`` squared; with ``state_size=None`` the
+        paper's 20x20 for a layout that fits in it (zero-padded), else the layout's own
+        ``rows x cols`` (e.g. 14x22). LayoutError when an explicit ``state_size`` is
+        smaller than the layout."""
         if self.state_size is None:
-            return max(STATE_MIN_SIDE, layout.rows), max(STATE_MIN_SIDE, layout.cols)
+            if layout.rows <= PAPER_STATE_SIDE and layout.cols <= PAPER_STATE_SIDE:
+                return PAPER_STATE_SIDE, PAPER_STATE_SIDE
+            return layout.rows, layout.cols
         side = self.state_size
         if layout.rows > side or layout.cols > side:
             raise LayoutError(

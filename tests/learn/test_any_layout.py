@@ -126,7 +126,7 @@ def test_state_pool_option() -> None:
         resolve_config("qmix", overrides={"state_pool": -1})
 
 
-@pytest.mark.parametrize("state_shape, N", [((1, 20, 22), 10), ((1, 30, 31), 20)])
+@pytest.mark.parametrize("state_shape, N", [((1, 14, 22), 10), ((1, 30, 31), 20)])
 def test_default_networks_update_on_large_states(state_shape: tuple[int, ...], N: int) -> None:
     torch.manual_seed(0)
     cfg = resolve_config("qmix-local")
@@ -153,7 +153,7 @@ def test_tiny_qmix_run(layout: str, tmp_path: Path) -> None:
     trainer = Trainer(cfg, spec, tmp_path / "run", progress=False)
     status = trainer.run()
     assert status["state"] == "finished" and status["training_step"] == 2
-    state_shape = (1, 20, 22) if layout == "side" else (1, 30, 31)
+    state_shape = (1, 14, 22) if layout == "side" else (1, 30, 31)
     assert trainer.learner.mixer.state_shape == state_shape
     policy = load_learned_policy(tmp_path / "run")
     result = evaluate(policy, path, episodes=2, config={"max_steps": 10})

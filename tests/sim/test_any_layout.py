@@ -19,7 +19,7 @@ from agvmarl.pettingzoo_env import env as aec_env
 from agvmarl.pettingzoo_env import parallel_env
 from agvmarl.planners import PLANNERS, make_planner
 from agvmarl.sim.config import (
-    STATE_MIN_SIDE,
+    PAPER_STATE_SIDE,
     WarehouseConfig,
     as_warehouse_config,
     warehouse_config_from_overrides,
@@ -60,7 +60,9 @@ def play(env: WarehouseBatch, steps: int, seed: int = 0) -> None:
 
 
 def expected_grid(layout: Layout) -> tuple[int, int]:
-    return max(STATE_MIN_SIDE, layout.rows), max(STATE_MIN_SIDE, layout.cols)
+    """SPEC §5: the paper's 20 x 20 where the layout fits, else the layout's own size."""
+    assert max(layout.rows, layout.cols) > PAPER_STATE_SIDE
+    return layout.rows, layout.cols
 
 
 # ---------------------------------------------------------------------- the state grid
@@ -136,8 +138,8 @@ def test_memory_estimate_counts_the_state_grid() -> None:
     B, C = 3, STATES["rich"].channels
     default = memory_estimate(lay, B, as_warehouse_config(state="rich"))
     square = memory_estimate(lay, B, as_warehouse_config(state="rich", state_size=40))
-    # One float32 state() output per environment: C x 20 x 22 floats, or C x 40 x 40.
-    assert square["environments"] - default["environments"] == B * 4 * C * (40 * 40 - 20 * 22)
+    # One float32 state() output per environment: C x 14 x 22 floats, or C x 40 x 40.
+    assert square["environments"] - default["environments"] == B * 4 * C * (40 * 40 - 14 * 22)
     with pytest.raises(LayoutError, match="state_size=21"):
         memory_estimate(lay, B, as_warehouse_config(state_size=21))
 

@@ -78,7 +78,7 @@ def test_layout_larger_than_state_grid(tmp_path: Path) -> None:
         WarehouseBatch(big, state_size=20)
     WarehouseBatch(big, state_size=21)
     # By default the state grid grows to the layout (issue 15; tests/sim/test_any_layout.py).
-    assert WarehouseBatch(big).state_shape == (1, 21, 20)
+    assert WarehouseBatch(big).state_shape == (1, 21, 7)
 
 
 def test_missing_layout_file(tmp_path: Path) -> None:
