@@ -6,7 +6,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
-from agvmarl.config import from_mapping, nest, opt, parse_override, warehouse_key
+from agvmarl.config import from_mapping, nest, opt, parse_override, to_mapping, warehouse_key
 from agvmarl.errors import ConfigError, LayoutError
 from agvmarl.limits import MAX_STEPS, check_at_most
 from agvmarl.sim.observe import OBSERVATIONS, STATES
@@ -119,6 +119,24 @@ class WarehouseConfig:
                 " or null: the grid follows the layout)",
             )
         return side, side
+
+
+def same_warehouse(saved: Any, config: WarehouseConfig, layout: Layout) -> bool:
+    """Whether the options ``saved`` (a mapping, e.g. from a checkpoint) make the warehouse
+    ``config`` makes on ``layout``: equal, except that ``state_size`` counts by the grid it
+    gives there, since earlier versions record ``state_size: 20`` where the default is now
+    None (the same 20x20 grid on every layout that fits in it)."""
+    mine = to_mapping(config)
+    if not isinstance(saved, Mapping) or set(saved) != set(mine):
+        return False
+    others = [k for k in mine if k != "state_size"]
+    if any(saved[k] != mine[k] for k in others):
+        return False
+    try:
+        grid = as_warehouse_config(saved).state_grid(layout)
+    except (ConfigError, LayoutError):
+        return False
+    return grid == config.state_grid(layout)
 
 
 def registry_options() -> dict[str, tuple[str, ...]]:

@@ -35,7 +35,7 @@ from agvmarl.config import MAX_SEED, check_count, is_integer, to_mapping
 from agvmarl.errors import ConfigError, LayoutError
 from agvmarl.limits import check_memory
 from agvmarl.sim import masks, tasks
-from agvmarl.sim.config import WarehouseConfig, as_warehouse_config
+from agvmarl.sim.config import WarehouseConfig, as_warehouse_config, same_warehouse
 from agvmarl.sim.grid import (
     ACTION_NAMES,
     BACK,
@@ -291,10 +291,14 @@ class WarehouseBatch:
             ("num_envs", self.num_envs),
             ("n_agents", self.n_agents),
             ("layout_sha256", self.layout_digest()),
-            ("config", to_mapping(self.config)),
         ):
             if d.get(key) != mine:
                 raise ValueError(f"the saved warehouse's {key} is {d.get(key)!r}, not {mine!r}")
+        if not same_warehouse(d.get("config"), self.config, self.layout):
+            raise ValueError(
+                f"the saved warehouse's config is {d.get('config')!r}, not "
+                f"{to_mapping(self.config)!r}"
+            )
         own = {name: getattr(self, name) for name in self._STATE_ARRAYS}
         own.update({f"metric_sums.{k}": v for k, v in self.metrics.sums.items()})
         own.update(leg_start=self.metrics.leg_start, leg_optimal=self.metrics.leg_optimal)

@@ -144,6 +144,30 @@ def test_memory_estimate_counts_the_state_grid() -> None:
         memory_estimate(lay, B, as_warehouse_config(state_size=21))
 
 
+def test_saved_state_of_earlier_versions_loads() -> None:
+    """Checkpoints of earlier versions record ``state_size: 20``, the default then: the same
+    warehouse as the default ``None`` now on layouts of at most 20 x 20 (resumable), another
+    one where the grids differ."""
+    env = WarehouseBatch("small", num_envs=2)
+    env.reset(seed=[1, 2])
+    play(env, 5)
+    saved = env.state_dict()
+    assert saved["config"]["state_size"] is None
+    old = {**saved, "config": {**saved["config"], "state_size": 20}}
+    again = WarehouseBatch("small", num_envs=2)
+    again.load_state_dict(old)
+    np.testing.assert_array_equal(again.state(), env.state())
+    with pytest.raises(ValueError, match="config"):
+        again.load_state_dict({**saved, "config": {**saved["config"], "state_size": 21}})
+    with pytest.raises(ValueError, match="config"):
+        again.load_state_dict({**saved, "config": {**saved["config"], "max_steps": 7}})
+    side = WarehouseBatch(SIDE)
+    side_saved = side.state_dict()
+    side.load_state_dict(side_saved)
+    with pytest.raises(ValueError, match="config"):  # 20 does not hold a 14 x 22 layout
+        side.load_state_dict({**side_saved, "config": {**side_saved["config"], "state_size": 20}})
+
+
 # ---------------------------------------------------------------------- the APIs on them
 def test_pettingzoo_envs(layout: Layout) -> None:
     par = parallel_env(layout, seed=0, max_steps=15)
