@@ -39,7 +39,7 @@ def checked_run(
     """Run one episode in each of ``num_envs`` warehouses, checking every step."""
     lay = load_layout(layout)
     cfg = config or WarehouseConfig()
-    if max(lay.rows, lay.cols) > cfg.state_size:
+    if cfg.state_size is not None and max(lay.rows, lay.cols) > cfg.state_size:
         cfg = dataclasses.replace(cfg, state_size=max(lay.rows, lay.cols))
     env = WarehouseBatch(lay, num_envs=num_envs, config=cfg)
     env.reset(seed=seed)
