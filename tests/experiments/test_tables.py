@@ -28,6 +28,9 @@ from agvmarl.experiments.transfer import CSV_KEYS, Cell, transfer_section
 from .conftest import write_run
 
 EVIL = "<script>alert('x')</script>"
+# A run's algorithm name is one path component (runs.check_path_name refuses a "/"), so the
+# names from run files that try to open a script carry no closing tag.
+EVIL_NAME = "<script>alert('x')<script>"
 
 
 def test_markdown_pipe_tables_with_titles_notes_and_escaped_pipes():
@@ -255,9 +258,9 @@ def test_the_report_takes_the_transfer_table_from_its_cells(results_dir, tmp_pat
 
 def test_names_from_run_files_are_escaped_in_the_page(tmp_path):
     _runs(tmp_path, "iql", [10.0, 12.0])
-    _runs(tmp_path, EVIL, [10.0, 12.0], folder="evil")
+    _runs(tmp_path, EVIL_NAME, [10.0, 12.0], folder="evil")
     html_path, md_path = write_report(tmp_path, reference="iql")
     page = html_path.read_text()
     assert "<script>" not in page
-    assert "&lt;script&gt;alert(&#x27;x&#x27;)&lt;/script&gt; − iql" in page  # compare table
-    assert f"| small | {EVIL} | 2 |" in md_path.read_text()  # final table, as Markdown
+    assert "&lt;script&gt;alert(&#x27;x&#x27;)&lt;script&gt; − iql" in page  # compare table
+    assert f"| small | {EVIL_NAME} | 2 |" in md_path.read_text()  # final table, as Markdown
