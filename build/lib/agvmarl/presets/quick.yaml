@@ -1,5 +1,0 @@
-# About a minute on one CPU core (`small`): enough to see deliveries rise.
-total_steps: 300
-epsilon_anneal_steps: 20000
-learning_starts: 16
-checkpoint_every: 100
