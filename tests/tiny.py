@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import sys
+from pathlib import Path
 from typing import Any
 
 # A few training steps on `small` with 20-step episodes and tiny networks.
@@ -32,3 +35,10 @@ TINY: dict[str, Any] = {
     "buffer_size": 50,
     "threads": 1,
 }
+
+
+def tiny_train_command(out: Path, *extra: str) -> list[str]:
+    """``python -m agvmarl.cli train`` of a :data:`TINY` run into ``out`` (a real process)."""
+    sets = [f"--set={k}={json.dumps(v)}" for k, v in TINY.items() if k != "env"]
+    argv = ["train", "--out", str(out), "--no-progress", "--set", "env.max_steps=20", *sets]
+    return [sys.executable, "-m", "agvmarl.cli", *argv, *extra]

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tiny import tiny_train_command
 
 from agvmarl.errors import CheckpointError, ConfigError
 from agvmarl.learn import load_learned_policy
@@ -144,23 +145,10 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_finishes(tmp_path: Path, signame: 
     import json
     import signal
     import subprocess
-    import sys
     import time
 
     out = tmp_path / "run"
-    sets = [f"--set={k}={json.dumps(v)}" for k, v in TINY.items() if k != "env"]
-    cmd = [
-        sys.executable,
-        "-m",
-        "agvmarl.cli",
-        "train",
-        "--out",
-        str(out),
-        "--no-progress",
-        "--set",
-        "env.max_steps=20",
-        *sets,
-    ]
+    cmd = tiny_train_command(out)
     proc = subprocess.Popen(
         [*cmd, "--set", "total_steps=100000"],
         stdout=subprocess.PIPE,

@@ -16,6 +16,7 @@ from typing import Any
 
 import pytest
 import torch
+from tiny import tiny_train_command
 
 from agvmarl import rundir
 from agvmarl.cli import main
@@ -65,20 +66,7 @@ def spoil_at(t: Trainer, step: int, stats_too: bool = True) -> None:
 
 
 def cli_train(out: Path, *extra: str) -> list[str]:
-    sets = [f"--set={k}={json.dumps(v)}" for k, v in TINY.items() if k != "env"]
-    return [
-        sys.executable,
-        "-m",
-        "agvmarl.cli",
-        "train",
-        "--out",
-        str(out),
-        "--no-progress",
-        "--set",
-        "env.max_steps=20",
-        *sets,
-        *extra,
-    ]
+    return tiny_train_command(out, *extra)
 
 
 # ------------------------------------------------------------------------ 1. divergence
