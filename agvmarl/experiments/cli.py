@@ -77,6 +77,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="evaluations averaged for a run's final performance (default 5)",
     )
     p.add_argument("--format", default="png,svg", help="figure formats (default png,svg)")
+    p.add_argument(
+        "--x-axis",
+        default=None,
+        help="x axis of the curves: " + ", ".join(_x_axes()) + " (default env_steps); a last "
+        "panel always draws deliveries against wall-clock minutes",
+    )
     _reference_arg(p)
     p.set_defaults(func=cmd_plot)
 
@@ -381,8 +387,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------- figures
+def _x_axes() -> list[str]:
+    from agvmarl.experiments.plots import X_AXES
+
+    return list(X_AXES)
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
-    from agvmarl.experiments.plots import plot_results
+    from agvmarl.experiments.plots import DEFAULT_X_AXIS, plot_results
 
     formats = [f.strip().lower() for f in args.format.split(",") if f.strip()]
     bad = [f for f in formats if f not in ("png", "svg", "pdf")]
@@ -398,6 +410,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         smooth=args.smooth,
         final_window=args.final_window,
         reference=_reference(args),
+        x_axis=args.x_axis or DEFAULT_X_AXIS,
     ):
         print(f"wrote {path}")
     _write_marl_eval(Path(args.results), args.final_window)

@@ -4,11 +4,16 @@ The tables (final, summary, compare; learning from :mod:`agvmarl.experiments.lea
 built once as :class:`~agvmarl.experiments.tables.Section` rows by :func:`result_sections`;
 ``agvmarl plot`` writes them as Markdown and CSV, the report renders the same rows.
 
-Per layout and algorithm, each metric is averaged over seeds at every training step, with a
-95 % Student-t confidence band over seeds. Runs whose evaluation grids differ are aligned on
-``training_step``: each run is linearly interpolated onto the union of all steps, inside its
-own range only (never extrapolated), so the number of seeds behind a point can vary near the
-ends; the band needs at least two. Planner runs and the throughput bound are horizontal lines.
+Per layout and algorithm, each metric is averaged over seeds at every point of an x axis
+(:data:`X_AXES`: training steps, environment steps or wall-clock minutes), with a 95 %
+Student-t confidence band over seeds. Runs whose evaluation grids differ are aligned on that
+axis: each run is linearly interpolated onto the union of all points, inside its own range
+only (never extrapolated), so the number of seeds behind a point can vary near the ends; the
+band needs at least two. Planner runs and the throughput bound are horizontal lines.
+
+Each figure ends with one more panel, deliveries against wall-clock minutes (time to
+quality), so learners of different families (replay-based Q-learning, on-policy PPO) compare
+on what they cost to train.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from agvmarl.errors import ConfigError
 from agvmarl.experiments.learning import Measure, learning_section, learning_table, paired_table
 from agvmarl.experiments.runs import (
     HIGHER_IS_BETTER,
@@ -57,6 +63,26 @@ PLANNER_STYLES = ("--", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (3, 1)))
 ALL_METRICS = tuple(c for c in METRIC_COLUMNS if c in METRIC_LABELS)
 
 
+@dataclass(frozen=True)
+class XAxis:
+    """One x axis of the curves: a metrics.csv column, its label and a unit scale."""
+
+    column: str
+    label: str
+    scale: float = 1.0
+
+
+# The x axes a curve can be drawn against; ``agvmarl plot --x-axis`` reads the names.
+X_AXES: dict[str, XAxis] = {
+    "env_steps": XAxis("env_steps", "environment steps"),
+    "training_step": XAxis("training_step", "training steps"),
+    "wall_time": XAxis("wall_time_s", "wall-clock minutes", 1 / 60),
+}
+DEFAULT_X_AXIS = "env_steps"  # the one axis every learner family counts the same way
+TIME_AXIS = "wall_time"
+TIME_METRIC = "deliveries"  # what the time-to-quality panel draws
+
+
 @dataclass
 class Curve:
     """Mean over seeds of one metric at each training step, with the CI half width."""
@@ -82,15 +108,23 @@ def _smooth(y: np.ndarray, window: int) -> np.ndarray:
         return np.where(count > 0, (csum[idx] - csum[lo]) / count, np.nan)
 
 
-def aggregate(runs: Sequence[Run], metric: str, confidence: float = 0.95, smooth: int = 1) -> Curve:
-    """Align ``runs`` on training_step and compute mean and t-interval half width per step."""
+def aggregate(
+    runs: Sequence[Run],
+    metric: str,
+    confidence: float = 0.95,
+    smooth: int = 1,
+    x_axis: str = "training_step",
+) -> Curve:
+    """Align ``runs`` on ``x_axis`` (a name in :data:`X_AXES`) and compute the mean and the
+    t-interval half width at each point; ``Curve.steps`` is in the axis's unit."""
+    axis = X_AXES[x_axis]
     series = []
     for run in runs:
-        if metric not in run.metrics or run.n_evals == 0:
+        if metric not in run.metrics or axis.column not in run.metrics or run.n_evals == 0:
             continue
-        x = run.metrics["training_step"]
+        x = run.metrics[axis.column] * axis.scale
         y = _smooth(run.metrics[metric], smooth)
-        ok = np.isfinite(y)
+        ok = np.isfinite(y) & np.isfinite(x)  # a run written without the axis's column
         if ok.any():
             series.append((x[ok], y[ok]))
     if not series:
@@ -524,8 +558,10 @@ def _draw_panel(
     smooth: int,
     confidence: float,
     label_n: bool = True,
+    x_axis: str = DEFAULT_X_AXIS,
 ) -> dict[str, int]:
-    """Draw one metric of one layout; returns the number of seeds of each learner.
+    """Draw one metric of one layout against ``x_axis`` (:data:`X_AXES`); returns the number
+    of seeds of each learner.
 
     ``label_n`` puts that number into the legend labels (one layout per figure); a figure
     of several layouts names it in each row's title instead, so the legend stays one
@@ -541,7 +577,7 @@ def _draw_panel(
         np.ndarray
     ] = []  # what the y-axis must show: means, late bands, reference lines
     for algo, group in learners.items():
-        curve = aggregate(group, metric, confidence, smooth)
+        curve = aggregate(group, metric, confidence, smooth, x_axis)
         if curve.steps.size == 0:
             continue
         colour = colours[algo]
@@ -597,7 +633,7 @@ def _draw_panel(
         ax.set_xlim(0, xmax)
     ax.xaxis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
     ax.xaxis.set_major_formatter(FuncFormatter(_step_formatter))
-    ax.set_xlabel("training steps")
+    ax.set_xlabel(X_AXES[x_axis].label)
     ax.set_ylabel(METRIC_LABELS.get(metric, metric))
     return seeds
 
@@ -639,6 +675,22 @@ def layout_bounds(runs: Sequence[Run]) -> dict[str, dict[str, float]]:
     }
 
 
+def _panels(metrics: Sequence[str], x_axis: str, time_panel: bool) -> list[tuple[str, str]]:
+    """(metric, x axis) of each panel of a row: ``metrics`` against ``x_axis``, then the
+    time-to-quality panel."""
+    if x_axis not in X_AXES:
+        raise ConfigError(f"x axis {x_axis!r}: choose from {', '.join(X_AXES)}")
+    panels = [(metric, x_axis) for metric in metrics]
+    if time_panel:
+        panels.append((TIME_METRIC, TIME_AXIS))
+    return panels
+
+
+def _panel_title(metric: str, x_axis: str) -> str:
+    label = METRIC_LABELS.get(metric, metric)
+    return f"{label} vs wall-clock time" if x_axis == TIME_AXIS else label
+
+
 def draw_curves(
     runs: Sequence[Run],
     out_dir: str | Path,
@@ -647,15 +699,19 @@ def draw_curves(
     formats: Sequence[str] = ("png", "svg"),
     smooth: int = 1,
     confidence: float = 0.95,
+    x_axis: str = DEFAULT_X_AXIS,
+    time_panel: bool = True,
 ) -> list[Path]:
     """``curves_<layout>.<fmt>`` per layout, and ``curves.<fmt>`` (all layouts, one row
     each) where there are several, in ``out_dir``; ``bounds`` from :func:`layout_bounds`.
-    Returns the files written."""
+    Each row draws ``metrics`` against ``x_axis`` (:data:`X_AXES`), then, with
+    ``time_panel``, deliveries against wall-clock minutes. Returns the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    panels = _panels(metrics, x_axis, time_panel)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     grouped = group_runs(list(runs))
@@ -674,29 +730,39 @@ def draw_curves(
         for layout, by_algo in grouped.items():
             fig, axes = plt.subplots(
                 1,
-                len(metrics),
-                figsize=(3.3 * len(metrics), 2.7),
+                len(panels),
+                figsize=(3.3 * len(panels), 2.7),
                 squeeze=False,
                 layout="constrained",
             )
-            for ax, metric in zip(axes[0], metrics, strict=True):
-                _draw_panel(ax, by_algo, metric, colours, bounds[layout], smooth, confidence)
-                ax.set_title(f"{layout}: {METRIC_LABELS.get(metric, metric)}")
+            for ax, (metric, axis) in zip(axes[0], panels, strict=True):
+                _draw_panel(
+                    ax, by_algo, metric, colours, bounds[layout], smooth, confidence, True, axis
+                )
+                ax.set_title(f"{layout}: {_panel_title(metric, axis)}")
             _legend(fig, axes[0])
             save(fig, f"curves_{layout}")
         if len(grouped) > 1:
             fig, axes = plt.subplots(
                 len(grouped),
-                len(metrics),
-                figsize=(3.3 * len(metrics), 2.5 * len(grouped)),
+                len(panels),
+                figsize=(3.3 * len(panels), 2.5 * len(grouped)),
                 squeeze=False,
                 layout="constrained",
             )
             for row, (layout, by_algo) in enumerate(grouped.items()):
-                for col, metric in enumerate(metrics):
+                for col, (metric, axis) in enumerate(panels):
                     ax = axes[row, col]
                     seeds = _draw_panel(
-                        ax, by_algo, metric, colours, bounds[layout], smooth, confidence, False
+                        ax,
+                        by_algo,
+                        metric,
+                        colours,
+                        bounds[layout],
+                        smooth,
+                        confidence,
+                        label_n=False,
+                        x_axis=axis,
                     )
                     if col == 0:
                         note = _seeds_text(seeds)
@@ -705,6 +771,8 @@ def draw_curves(
                             loc="left",
                             fontweight="bold",
                         )
+                    elif axis == TIME_AXIS:
+                        ax.set_title("time to quality", loc="left")
             _legend(fig, axes.ravel())
             save(fig, "curves")
     return written
@@ -720,6 +788,7 @@ def plot_results(
     final_window: int = 5,
     tables_dir: str | Path | None = None,
     reference: str = "qmix-local",
+    x_axis: str = DEFAULT_X_AXIS,
 ) -> list[Path]:
     """Curves per layout (and all layouts in one figure) plus the final-performance tables.
 
@@ -742,6 +811,7 @@ def plot_results(
         confidence,
         final_window,
         reference,
+        x_axis,
     )
     return written
 
@@ -756,12 +826,13 @@ def draw_and_tabulate(
     confidence: float = 0.95,
     final_window: int = 5,
     reference: str = "qmix-local",
+    x_axis: str = DEFAULT_X_AXIS,
 ) -> tuple[list[Path], list[Section]]:
     """What :func:`plot_results` writes, from runs already read: the files written, and the
     sections the tables were written from (for a page to render, instead of reading the
     files back). AgvmarlError if two runs share a layout, algorithm and seed."""
     check_unique(runs)
     bounds = layout_bounds(runs)
-    written = draw_curves(runs, figures_dir, bounds, metrics, formats, smooth, confidence)
+    written = draw_curves(runs, figures_dir, bounds, metrics, formats, smooth, confidence, x_axis)
     sections = result_sections(runs, bounds, metrics, final_window, confidence, reference)
     return written + write_sections(sections, tables_dir), sections

@@ -74,6 +74,38 @@ def test_runs_on_different_eval_grids_align_on_training_step(tmp_path):
     assert curve.mean[-1] == pytest.approx(5.5) and np.isnan(curve.half_width[-1])
 
 
+def test_curves_align_on_environment_steps_or_wall_clock_minutes(tmp_path):
+    rows = [
+        {"training_step": t, "env_steps": 4 * t, "wall_time_s": 30.0 * t, "deliveries": float(t)}
+        for t in (0, 1, 2)
+    ]
+    run = read_run(write_run(tmp_path / "a", {"algo": "iql", "layout": "small"}, rows))
+    assert plots.aggregate([run], "deliveries", x_axis="env_steps").steps.tolist() == [0, 4, 8]
+    minutes = plots.aggregate([run], "deliveries", x_axis="wall_time")
+    assert minutes.steps.tolist() == [0.0, 0.5, 1.0] and minutes.mean.tolist() == [0, 1, 2]
+    # A run written without an axis's column has no curve on it, rather than a wrong one.
+    bare = [{"training_step": t, "deliveries": float(t)} for t in (0, 1)]
+    old = read_run(write_run(tmp_path / "b", {"algo": "iql", "layout": "small"}, bare))
+    assert plots.aggregate([old], "deliveries", x_axis="wall_time").steps.size == 0
+    with pytest.raises(plots.ConfigError, match="x axis 'epochs': choose from env_steps"):
+        plots.draw_curves([run], tmp_path / "fig", {"small": {}}, x_axis="epochs")
+
+
+def test_every_curve_row_ends_with_deliveries_against_wall_clock_minutes(tmp_path):
+    rows = [
+        {"training_step": t, "env_steps": 4 * t, "wall_time_s": 60.0 * t, "deliveries": float(t)}
+        for t in range(5)
+    ]
+    write_run(tmp_path / "runs/small/iql/seed0", {"algo": "iql", "layout": "small"}, rows)
+    plots.plot_results(tmp_path, formats=("svg",))
+    svg = (tmp_path / "figures/curves_small.svg").read_text()
+    assert "wall-clock minutes" in svg and "environment steps" in svg
+    assert plots._panels(("deliveries",), "env_steps", True) == [
+        ("deliveries", "env_steps"),
+        ("deliveries", "wall_time"),
+    ]
+
+
 def test_smoothing_is_a_trailing_mean():
     y = np.array([1.0, 3.0, np.nan, 5.0])
     assert plots._smooth(y, 2).tolist() == [1.0, 2.0, 3.0, 5.0]
@@ -209,7 +241,9 @@ def test_y_axis_follows_the_means_not_the_early_bands(tmp_path):
         path = write_run(tmp_path / f"s{seed}", {"algo": "iql", "layout": "small"}, rows)
         runs.append(read_run(path))
     fig, ax = plt.subplots()
-    seeds = plots._draw_panel(ax, {"iql": runs}, "deliveries", {"iql": "C0"}, {}, 1, 0.95, False)
+    seeds = plots._draw_panel(
+        ax, {"iql": runs}, "deliveries", {"iql": "C0"}, {}, 1, 0.95, False, "training_step"
+    )
     assert seeds == {"iql": 2}
     low, high = ax.get_ylim()
     # The means (450 at the start, then 100) are shown with a 6 % margin; the early band
