@@ -34,7 +34,7 @@ import numpy as np
 from agvmarl.config import MAX_SEED, check_count, is_integer, to_mapping
 from agvmarl.errors import ConfigError, LayoutError
 from agvmarl.limits import check_memory
-from agvmarl.sim import masks, tasks
+from agvmarl.sim import kernels, masks, tasks
 from agvmarl.sim.config import WarehouseConfig, as_warehouse_config, same_warehouse
 from agvmarl.sim.grid import (
     ACTION_NAMES,
@@ -229,6 +229,7 @@ class WarehouseBatch:
         self._occ_set = np.zeros(0, dtype=np.int64)
         self._agent_tile = np.tile(np.arange(N), B)
         self._claim = np.full(B * HW1, N, dtype=np.int64)  # masks_given's scratch
+        self._claim_cells = np.zeros(HW1, dtype=bool)  # the compiled sequential loop's
         self._moves_cache: masks.Moves | None = None
         self._chosen: tuple | None = None
         self._version = 0
@@ -431,8 +432,25 @@ class WarehouseBatch:
             )
         return self._moves_cache
 
+    def _kernel_state(self) -> tuple[np.ndarray, ...]:
+        """What the compiled sequential kernels read (:func:`agvmarl.sim.masks.compiled`)."""
+        return (
+            self.pos,
+            self.heading,
+            self.loaded,
+            self.shelf,
+            self.status,
+            self.occupancy(),
+            self.order,
+            self.rank,
+            self._claim_cells,
+        )
+
     def state_mask(self) -> np.ndarray:
         """``(B, N, 5)`` bool: STOP, and moves onto passable, unoccupied cells (SPEC §4)."""
+        jit = kernels.compiled()
+        if jit is not None:
+            return masks.compiled_state_mask(jit, self.grid, self._kernel_state())
         return self._moves().state_mask.copy()
 
     def sequential_masks(self, committed: np.ndarray | None = None) -> np.ndarray:
@@ -444,7 +462,14 @@ class WarehouseBatch:
         """
         if committed is not None:
             committed = np.asarray(committed, dtype=np.int64)
-        return masks.sequential_masks(self._moves(), committed)
+        jit = kernels.compiled()
+        if jit is None:
+            return masks.sequential_masks(self._moves(), committed)
+        if committed is None:
+            committed = np.full((self.num_envs, self.n_agents), -1, dtype=np.int64)
+        found = masks.compiled(jit, self.grid, self._kernel_state(), 2, None, committed, True)[1]
+        assert found is not None  # need_masks=True
+        return found
 
     # ------------------------------------------------------------------ choosing
     def choose(
@@ -485,7 +510,13 @@ class WarehouseBatch:
             explore = rng.random((B, N)) < epsilon
             noise = rng.random((B, N, N_ACTIONS))
             scores = np.where(explore[..., None], noise, scores)
-        actions, found, final = masks.best_actions(self._moves(), scores, return_masks)
+        jit = kernels.compiled()
+        if jit is None:
+            actions, found, final = masks.best_actions(self._moves(), scores, return_masks)
+        else:
+            actions, found, final, _ = masks.compiled(
+                jit, self.grid, self._kernel_state(), 0, scores, None, return_masks
+            )
         self._chosen = (self._version, actions.copy(), final)
         return actions, found
 
@@ -524,12 +555,17 @@ class WarehouseBatch:
             self.order = order
 
         # 1. Sequential validity: the fixed point of masks.final_cells (exact, SPEC §4).
-        moves = self._moves()
+        jit = kernels.compiled()
+        state = self._kernel_state() if jit is not None else None  # also builds self._occ
+        moves = self._moves() if jit is None else None
         chosen = self._chosen
         if chosen is not None and chosen[0] == self._version and np.array_equal(chosen[1], actions):
             valid, final = np.ones((B, N), dtype=bool), chosen[2]  # from choose(): all valid
-        else:
+        elif moves is not None:
             final, valid = masks.final_cells(moves, actions)
+        else:
+            assert state is not None
+            final, valid = masks.compiled(jit, self.grid, state, 1, None, actions, False)[2:]
         overridden = ~valid & (actions != STOP)
 
         # 2. Move, after remembering what rewards compare against.
@@ -549,7 +585,7 @@ class WarehouseBatch:
         self.t += 1
         collisions = count_collisions(
             self._occ, old_pos, final, old_loaded, old_shelf_under, self.passable
-        )  # self._occ still holds the old positions (built by _moves)
+        )  # self._occ still holds the old positions (built by _moves or _kernel_state)
         np.add.at(self.visits.reshape(-1), (final + self._env_offset).ravel(), 1)
 
         # 3. Rewards (SPEC §6 by default; the reward option).

@@ -70,6 +70,13 @@ def breadth_first(
     Returns:
         ``(cells+1,)`` int64 distances (the sentinel is ``unreachable``).
     """
+    from agvmarl.sim import kernels  # kernels -> errors only, but grid sits below everything
+
+    jit = kernels.compiled()
+    if jit is not None:
+        return jit.breadth_first(
+            neighbours, through, np.asarray(sources, dtype=np.int64).reshape(-1), unreachable
+        )
     dist = np.full(through.size, unreachable, dtype=np.int64)
     frontier = np.unique(np.asarray(sources, dtype=np.int64))
     dist[frontier] = 0

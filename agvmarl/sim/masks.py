@@ -243,3 +243,71 @@ def sequential_masks(moves: Moves, committed: np.ndarray | None) -> np.ndarray:
     masks = fixed_point(moves, pick, acts, moves.pos.copy(), everyone, need_masks=True)[1]
     assert masks is not None  # need_masks=True
     return masks
+
+
+def compiled(
+    jit: Any,
+    grid: Grid,
+    state: tuple[np.ndarray, ...],
+    mode: int,
+    scores: np.ndarray | None,
+    actions: np.ndarray | None,
+    need_masks: bool,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
+    """The sequential decision by the compiled loop over the commit order
+    (:func:`agvmarl.sim.jit.sequential`), for the compiled kernels.
+
+    Args:
+        jit: the :mod:`agvmarl.sim.jit` module.
+        state: ``(pos, heading, loaded, shelf, status, occupant, order, rank, claim)`` as in
+            :func:`compute_moves`, ``order`` ``(B, N)`` the commit order and ``claim`` a
+            ``(cells+1,)`` bool scratch, all False.
+        mode: 0 as :func:`best_actions` (``scores``), 1 as :func:`final_cells` (``actions``),
+            2 as :func:`sequential_masks` (``actions`` committed, -1 for the others).
+
+    Returns:
+        ``(actions, masks or None, final, valid)``, ``(B, N)`` each but the masks.
+    """
+    pos, heading, loaded, shelf, status, occupant, order, rank, claim = state
+    B, N = pos.shape
+    if mode == 0:
+        assert scores is not None
+        # float64 keeps every comparison of np.argmax(np.where(mask, scores, -inf)).
+        scores = np.ascontiguousarray(scores, dtype=np.float64)
+        actions = np.empty((B, N), dtype=np.int64)
+    else:
+        assert actions is not None
+        scores = np.zeros((1, 1, 1))
+        actions = np.ascontiguousarray(actions, dtype=np.int64)
+    masks = np.empty((B, N, 5) if need_masks else (1, 1, 5), dtype=bool)
+    final = np.empty((B, N), dtype=np.int64)
+    valid = jit.sequential(
+        mode,
+        grid.cand_table,
+        grid.passable,
+        shelf,
+        pos,
+        heading,
+        loaded,
+        status,
+        occupant,
+        order,
+        rank,
+        scores,
+        actions,
+        claim,
+        need_masks,
+        masks,
+        final,
+    )
+    return actions, masks if need_masks else None, final, valid
+
+
+def compiled_state_mask(jit: Any, grid: Grid, state: tuple[np.ndarray, ...]) -> np.ndarray:
+    """``(B, N, 5)`` the state mask by :func:`agvmarl.sim.jit.state_mask` (``state`` as in
+    :func:`compiled`)."""
+    pos, heading, loaded, shelf, status, occupant, _, rank, _ = state
+    out = np.empty((*pos.shape, 5), dtype=bool)
+    return jit.state_mask(
+        grid.cand_table, grid.passable, shelf, pos, heading, loaded, status, occupant, rank, out
+    )

@@ -22,6 +22,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from agvmarl.sim import kernels
 from agvmarl.sim.grid import Grid, TargetDistances
 from agvmarl.sim.state import WarehouseState
 
@@ -183,6 +184,19 @@ class LocalView(Observation):
     def moved(
         self, env: WarehouseState, envs: np.ndarray, old: np.ndarray, new: np.ndarray
     ) -> None:
+        jit = kernels.compiled()
+        if jit is not None:
+            jit.paint_moves(
+                self._src.reshape(-1),
+                self._plane_offsets,
+                8 * self.grid.padded_cells,
+                self.grid.passable,
+                env.shelf,
+                envs,
+                old,
+                new,
+            )
+            return
         self._paint(env.shelf, envs, old, occupied=False)
         self._paint(env.shelf, envs, new, occupied=True)
 
@@ -197,6 +211,34 @@ class LocalView(Observation):
                 for h in range(4):
                     self._dist_rot[row, h] = np.rot90(plane, k=h)
                 self._rot_ready[row] = True
+        jit = kernels.compiled()
+        if jit is not None:
+            shape = (B, N, 2, v, v)
+            direct = (
+                out is not None
+                and out.shape == shape
+                and out.dtype == np.float32
+                and out.flags.c_contiguous
+            )
+            into = out if direct else np.empty(shape, dtype=np.float32)
+            jit.gather_views(
+                self._src.reshape(-1),
+                heading,
+                pos,
+                env.loaded,
+                rows,
+                self._window_row,
+                self._window_col,
+                B * 8,
+                S,
+                v,
+                p,
+                into,
+            )
+            if out is None or direct:
+                return into
+            out[...] = into
+            return out
         planes = np.empty((B, N, 2), dtype=np.int64)
         planes[..., 0] = self._env_index * 8 + env.loaded * 4 + heading
         planes[..., 1] = (B * 8) + rows * 4 + heading
