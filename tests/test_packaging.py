@@ -55,8 +55,12 @@ def test_the_cli_knows_every_extras_modules() -> None:
     assert extras["torchrl"] <= extras["dev"]
     assert extras["all"] <= extras["dev"]
     base = {Requirement(line).name for line in PROJECT["project"]["dependencies"]}
-    assert base == {"numpy", "gymnasium", "pettingzoo", "pyyaml"}
+    assert base == {"numpy", "numba", "gymnasium", "pettingzoo", "pyyaml"}
     assert not base & set().union(*extras.values())
+
+
+# Distributions CI pins that pyproject.toml does not name, and the declared one needing them.
+PINNED_FOR = {"llvmlite": "numba"}
 
 
 def test_ci_constraints_lie_in_the_declared_ranges() -> None:
@@ -71,8 +75,11 @@ def test_ci_constraints_lie_in_the_declared_ranges() -> None:
     }
     lines = (ROOT / "constraints" / "ci.txt").read_text().splitlines()
     pins = [Requirement(x) for x in lines if x.strip() and not x.startswith("#")]
-    assert "torch" in {p.name for p in pins}
+    assert {"torch", "numba", "llvmlite"} <= {p.name for p in pins}
     for pin in pins:
+        if pin.name in PINNED_FOR:  # a dependency's own dependency, pinned with it
+            assert PINNED_FOR[pin.name] in declared, pin
+            continue
         (version,) = [s.version for s in pin.specifier if s.operator == "=="]
         assert declared[pin.name].contains(version), f"{pin} outside {declared[pin.name]}"
     assert "-c constraints/ci.txt" in (ROOT / "scripts" / "setup.sh").read_text()
