@@ -5,13 +5,14 @@ the oracle of tests/sim/test_kernels.py), as plain loops: the sequential mask is
 the commit order instead of the vectorised fixed point of :mod:`agvmarl.sim.masks`, the
 observation a copy of window rows instead of a fancy-index gather.
 
-Kernels are compiled on first call and cached on disk (``cache=True``: next to this file, or
-in Numba's user cache directory when the package directory is read-only, or in
-``NUMBA_CACHE_DIR``).
+Kernels are compiled on first call and cached on disk (``cache=True``: in ``NUMBA_CACHE_DIR``
+if set, else next to this file, else in Numba's user cache directory when the package
+directory is read-only; with none writable, :func:`kernel` compiles without a cache).
 """
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -27,8 +28,21 @@ _FAST = {"cache": True, "nogil": True, "boundscheck": False}
 
 
 def kernel(fn: Any) -> Any:
-    """``numba.njit`` with the package's options (cached on disk)."""
-    return njit(**_FAST)(fn)
+    """``numba.njit`` with the package's options, cached on disk. Where Numba finds no
+    writable cache directory it refuses to cache (RuntimeError); the kernel is then compiled
+    in every process, with a warning saying how to keep the compiled code."""
+    try:
+        return njit(**_FAST)(fn)
+    except RuntimeError as exc:
+        if "cannot cache" not in str(exc):
+            raise
+        warnings.warn(
+            f"agvmarl: {exc}; compiling {fn.__name__} without a disk cache (each process "
+            "compiles it again: set NUMBA_CACHE_DIR to a writable directory)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return njit(**{**_FAST, "cache": False})(fn)
 
 
 # ---------------------------------------------------------------------- masks (SPEC §4)

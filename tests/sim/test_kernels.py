@@ -134,3 +134,16 @@ def test_kernels_are_chosen_by_name(monkeypatch: pytest.MonkeyPatch) -> None:
         kernels.active()
     monkeypatch.setenv(kernels.ENV_VAR, "numpy")
     assert kernels.active() == "numpy"
+
+
+def test_a_kernel_without_a_writable_cache_still_compiles(monkeypatch: pytest.MonkeyPatch) -> None:
+    from numba.core import caching
+
+    monkeypatch.setattr(caching.CacheImpl, "_locator_classes", [])  # nowhere to write
+
+    def double(x):
+        return 2 * x
+
+    with pytest.warns(RuntimeWarning, match="without a disk cache"):
+        compiled = jit.kernel(double)
+    assert compiled(21) == 42
