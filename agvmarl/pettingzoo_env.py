@@ -153,18 +153,20 @@ class _WarehouseMixin:
         (all False) at reset."""
         core = self.core
         # Python ints and bools (tolist), not NumPy scalars: plain numbers for any consumer.
-        rows, cols = (a.tolist() for a in core.rc(core.pos[0]))
-        target_rows, target_cols = (a.tolist() for a in core.rc(core.target[0]))  # -1: none
+        # cell_row/cell_col end with the sentinel's -1, which target -1 (none) indexes.
+        pos, target = core.pos[0], core.target[0]
+        rows, cols = core.cell_row[pos].tolist(), core.cell_col[pos].tolist()
+        target_rows, target_cols = core.cell_row[target].tolist(), core.cell_col[target].tolist()
         headings = core.heading[0].tolist()
         statuses = core.status[0].tolist()
         loaded = core.loaded[0].tolist()
         overridden_list = [False] * core.n_agents if overridden is None else overridden.tolist()
-        metrics = core.episode_metrics()
+        # The metrics without episode_metrics()'s copy of the visit counts.
+        metrics = core.metrics.summary(core.t, core.n_agents)
         episode: dict[str, Any] = {key: _finite(metrics[key][0]) for key in SCALAR_METRICS}
         episode["episode_length"] = int(core.t[0])
-        infos = {}
-        for i, agent in enumerate(self.possible_agents):
-            infos[agent] = {
+        return {
+            agent: {
                 "position": (rows[i], cols[i]),
                 "heading": headings[i],
                 "status": statuses[i],
@@ -173,7 +175,8 @@ class _WarehouseMixin:
                 "overridden": overridden_list[i],
                 **episode,
             }
-        return infos
+            for i, agent in enumerate(self.possible_agents)
+        }
 
     def render(self) -> np.ndarray | str | None:
         """An ``(H, W, 3)`` uint8 image (``"rgb_array"``) or a text picture (``"ansi"``)."""
@@ -234,8 +237,8 @@ class WarehouseParallelEnv(_WarehouseMixin, ParallelEnv):
         obs = self.core.observations()[0]
         masks = self.core.state_mask()[0].astype(np.int8)
         return {
-            a: {"observation": obs[i], "action_mask": masks[i]}
-            for i, a in enumerate(self.possible_agents)
+            a: {"observation": o, "action_mask": m}
+            for a, o, m in zip(self.possible_agents, obs, masks, strict=True)
         }
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
@@ -253,7 +256,7 @@ class WarehouseParallelEnv(_WarehouseMixin, ParallelEnv):
         result = self.core.step(joint)
         truncated = bool(result.truncated[0])
         obs = self._observations()
-        rewards = {a: float(result.rewards[0, i]) for i, a in enumerate(self.possible_agents)}
+        rewards = dict(zip(self.possible_agents, result.rewards[0].tolist(), strict=True))
         terminations = dict.fromkeys(self.possible_agents, False)
         truncations = dict.fromkeys(self.possible_agents, truncated)
         infos = self._agent_infos(result.overridden[0])

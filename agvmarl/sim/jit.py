@@ -212,3 +212,57 @@ def breadth_first(neighbours, through, sources, unreachable):
                 queue[tail] = nb
                 tail += 1
     return dist
+
+
+# ---------------------------------------------------------------------- randomness
+# agvmarl.sim.rng's SplitMix64 constants (not imported, as above; the kernel tests compare
+# every key of both implementations).
+_G = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+
+
+@kernel
+def _mix64(x):
+    x = (x ^ (x >> np.uint64(30))) * _M1
+    x = (x ^ (x >> np.uint64(27))) * _M2
+    return x ^ (x >> np.uint64(31))
+
+
+@kernel
+def keys(seeds, episode, t, draw_word, size):
+    """:func:`agvmarl.sim.rng.keys` as ``(E, size)`` uint64 (``draw_word`` its
+    ``_draw_word(purpose, sub)[0]``)."""
+    E = seeds.size
+    out = np.empty((E, size), dtype=np.uint64)
+    for e in range(E):
+        step_word = np.uint64(episode[e]) * np.uint64(0x100000000) + np.uint64(t[e])
+        base = _mix64(_mix64(seeds[e] ^ _mix64(step_word + _G)) ^ draw_word)
+        for k in range(size):
+            out[e, k] = _mix64(base + np.uint64(k + 1) * _G)
+    return out
+
+
+# ---------------------------------------------------------------------- metrics
+@kernel
+def count_collisions(occupant, old, new, old_loaded, shelf_under, passable):
+    """:func:`agvmarl.sim.metrics.count_collisions` (shared cells, swaps, impassable cells,
+    loaded AGVs moved onto a resting shelf) as ``(B,)`` int64."""
+    B, N = new.shape
+    out = np.zeros(B, dtype=np.int64)
+    for b in range(B):
+        srt = np.sort(new[b])
+        count = 0
+        for k in range(1, N):
+            if srt[k] == srt[k - 1]:
+                count += 1
+        swaps = 0
+        for i in range(N):
+            c = new[b, i]
+            j = occupant[b, c]
+            if j >= 0 and j != i and new[b, j] == old[b, i]:
+                swaps += 1
+            if not passable[c] or (old_loaded[b, i] and shelf_under[b, i] and c != old[b, i]):
+                count += 1
+        out[b] = count + swaps // 2
+    return out

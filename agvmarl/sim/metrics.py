@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agvmarl.sim import kernels
 from agvmarl.sim.grid import row_offsets
 
 # The scalar metrics of SPEC §7, in the order of episode_metrics() (which adds "visits").
@@ -113,6 +114,9 @@ def count_collisions(
         shelf_under: ``(B, N)`` a shelf rested on the ``new`` cell before the move.
         passable: ``(cells+1,)`` cells an unloaded AGV may stand on.
     """
+    jit = kernels.compiled()
+    if jit is not None:
+        return jit.count_collisions(occupant, old, new, old_loaded, shelf_under, passable)
     B, N = new.shape
     srt = np.sort(new, axis=1)
     shared = (srt[:, 1:] == srt[:, :-1]).sum(axis=1)

@@ -12,6 +12,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from agvmarl.sim import kernels
+
 _U64 = np.uint64
 GOLDEN = _U64(0x9E3779B97F4A7C15)  # 2**64 / golden ratio, SplitMix64's increment
 
@@ -79,6 +81,11 @@ def keys(
         shape: keys per environment (e.g. one per storage cell).
         sub: sub-draw (assignment round, station, …) within one step and purpose.
     """
+    jit = kernels.compiled()
+    if jit is not None:
+        size = int(np.prod(shape)) if shape else 1
+        word = _draw_word(purpose, sub)[0]
+        return jit.keys(seeds, episode, t, word, size).reshape((seeds.size, *shape))
     # (episode, step) and (purpose, sub-draw) are hashed as separate 64-bit words, so no
     # two draws share a stream whatever the number of steps or sub-draws.
     step_word = episode.astype(np.uint64) * _STEP_SHIFT + t.astype(np.uint64)

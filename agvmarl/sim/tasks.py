@@ -30,6 +30,8 @@ def advance(
     """React to the AGVs that reached their target this step (``arrived`` ``(B, N)``, in the
     status ``status_before`` they had during the move), and count picking down: an AGV
     picks for ``pick_steps`` steps after its delivery."""
+    if not arrived.any() and not (env.status == PICKING).any():
+        return  # nothing below would change (most steps)
     flat_shelf, flat_req = env.shelf.reshape(-1), env.requested.reshape(-1)
     here = env.pos + row_offsets(env.num_envs, env.n_cells + 1)
     lift = arrived & (status_before == TO_SHELF)

@@ -147,3 +147,16 @@ def test_a_kernel_without_a_writable_cache_still_compiles(monkeypatch: pytest.Mo
     with pytest.warns(RuntimeWarning, match="without a disk cache"):
         compiled = jit.kernel(double)
     assert compiled(21) == 42
+
+
+def test_random_keys_match_numpy() -> None:
+    from agvmarl.sim import rng
+
+    seeds = np.array([0, 1, 2**63 - 1, 12345], dtype=np.uint64)
+    episode, t = np.array([0, 3, 2**31, 7]), np.array([0, 499, 12, 2**33])
+    for shape in [(), (1,), (5,), (3, 4)]:
+        with kernels.use("numpy"):
+            expected = rng.keys(seeds, episode, t, rng.Draw.SHELF, shape, sub=9)
+        with kernels.use("numba"):
+            got = rng.keys(seeds, episode, t, rng.Draw.SHELF, shape, sub=9)
+        assert got.dtype == expected.dtype and np.array_equal(got, expected)
