@@ -2,9 +2,14 @@
 
 Runs on one core (pinned), for the built-in layouts: the batched core with B in {1, 16, 256,
 1024}, the PettingZoo parallel env (one warehouse, dict API), and, if installed
-(``pip install -e .[bench]``), the RWARE 2.0 warehouse in the same run for the ratio.
+(``pip install -e .[bench]``), the RWARE 2.0 warehouse in the same run for the ratio; then
+one generated 100 x 100 warehouse with 500 AGVs as a single environment (its build time
+too: the first build of the process, which includes loading the compiled kernels, and the
+best of three later ones), against RWARE's medium 14-agent map.
 
-    python benchmarks/bench_env.py [--seconds 2] [--repeats 3] [--json out.json]
+    python benchmarks/bench_env.py [--seconds 2] [--repeats 3] [--big] [--json out.json]
+
+``AGVMARL_KERNELS=numpy`` measures the NumPy reference instead of the compiled kernels.
 
 Each figure is the best of ``--repeats`` timed runs of at least ``--seconds`` each (the best
 is the least disturbed by other processes on a shared machine).
@@ -16,13 +21,20 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from agvmarl.sim import kernels  # noqa: E402
 from agvmarl.sim.core import N_ACTIONS, WarehouseBatch  # noqa: E402
+from agvmarl.sim.layout import generate_layout  # noqa: E402
+
+# The 100 x 100 warehouse of the fleet-size study (benchmarks/bench_inference_scale.py).
+BIG = {"block_rows": 31, "block_cols": 33, "stations": 25, "chargers": 500, "seed": 0}
 
 
 def _best_rate(run_chunk, agent_steps_per_chunk: int, seconds: float, repeats: int) -> float:
@@ -43,6 +55,47 @@ def _best_rate(run_chunk, agent_steps_per_chunk: int, seconds: float, repeats: i
 
 def bench_core(layout: str, num_envs: int, seconds: float, repeats: int) -> float:
     env = WarehouseBatch(layout, num_envs=num_envs)
+    return _run_core(env, seconds, repeats)
+
+
+def bench_big(seconds: float, repeats: int) -> dict[str, float]:
+    """The 100 x 100 warehouse with 500 AGVs: build times (s) and agent-steps/s. The fresh
+    process's time is the import of the simulator and the first build (Numba loading its
+    cached kernels included); the others are later builds in this process."""
+    fresh = subprocess.run(
+        [sys.executable, "-c", _FRESH_BUILD, json.dumps(BIG)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
+    builds = []
+    for _ in range(4):
+        start = time.perf_counter()
+        env = WarehouseBatch(generate_layout(**BIG), num_envs=1)
+        builds.append(time.perf_counter() - start)
+    return {
+        "big/fresh-process-import-and-build-s": float(fresh[0]),
+        "big/fresh-process-build-s": float(fresh[1]),
+        "big/build-first-s": builds[0],
+        "big/build-s": min(builds[1:]),
+        "big/core-B1": _run_core(env, seconds, repeats),
+    }
+
+
+_FRESH_BUILD = """
+import json, sys, time
+start = time.perf_counter()
+from agvmarl.sim.core import WarehouseBatch
+from agvmarl.sim.layout import generate_layout
+built = time.perf_counter()
+WarehouseBatch(generate_layout(**json.loads(sys.argv[1])), num_envs=1)
+end = time.perf_counter()
+print(end - start, end - built)
+"""
+
+
+def _run_core(env: WarehouseBatch, seconds: float, repeats: int) -> float:
+    num_envs = env.num_envs
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     chunk = 20
@@ -113,6 +166,7 @@ def main() -> None:
     parser.add_argument("--batches", default="1,16,256,1024")
     parser.add_argument("--layouts", default="small,large")
     parser.add_argument("--json", default=None)
+    parser.add_argument("--big", action="store_true", help="also the 100x100, 500-AGV warehouse")
     args = parser.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core
@@ -128,12 +182,24 @@ def main() -> None:
         for key in list(results):
             if key.startswith(layout) and rw and results[key]:
                 results[f"{key} / rware"] = results[key] / rw
-    print(f"python {platform.python_version()}, numpy {np.__version__}, one core")
+    if args.big:
+        results.update(bench_big(args.seconds, args.repeats))
+        rw = results.get("rware/rware-medium-14ag-v2") or bench_rware(
+            "rware-medium-14ag-v2", args.seconds, args.repeats
+        )
+        if rw:
+            results["big/core-B1 / rware"] = results["big/core-B1"] / rw
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}, one core, "
+        f"kernels {kernels.active()}"
+    )
     for key, value in results.items():
         if value is None:
             print(f"{key:45s} (not installed)")
         elif "/ rware" in key:
             print(f"{key:45s} {value:10.1f}x")
+        elif key.endswith("-s"):
+            print(f"{key:45s} {value:12.3f} s")
         else:
             print(f"{key:45s} {value:12,.0f} agent-steps/s")
     if args.json:

@@ -8,6 +8,7 @@ in step between environments, nothing extra to pickle).
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -83,7 +84,7 @@ def keys(
     """
     jit = kernels.compiled()
     if jit is not None:
-        size = int(np.prod(shape)) if shape else 1
+        size = math.prod(shape)
         word = _draw_word(purpose, sub)[0]
         return jit.keys(seeds, episode, t, word, size).reshape((seeds.size, *shape))
     # (episode, step) and (purpose, sub-draw) are hashed as separate 64-bit words, so no
