@@ -24,7 +24,7 @@ from numba import njit
 STOP = 0
 PICKING = 3
 
-_FAST = {"cache": True, "nogil": True, "boundscheck": False}
+_FAST: dict[str, Any] = {"cache": True, "nogil": True, "boundscheck": False}
 
 
 def kernel(fn: Any) -> Any:
@@ -32,7 +32,7 @@ def kernel(fn: Any) -> Any:
     writable cache directory it refuses to cache (RuntimeError); the kernel is then compiled
     in every process, with a warning saying how to keep the compiled code."""
     try:
-        return njit(**_FAST)(fn)
+        return njit(**_FAST)(fn)  # type: ignore[call-overload]
     except RuntimeError as exc:
         if "cannot cache" not in str(exc):
             raise
@@ -42,7 +42,7 @@ def kernel(fn: Any) -> Any:
             RuntimeWarning,
             stacklevel=2,
         )
-        return njit(**{**_FAST, "cache": False})(fn)
+        return njit(**{**_FAST, "cache": False})(fn)  # type: ignore[call-overload]
 
 
 # ---------------------------------------------------------------------- masks (SPEC §4)

@@ -220,7 +220,7 @@ class LocalView(Observation):
                 and out.dtype == np.float32
                 and out.flags.c_contiguous
             )
-            into = out if direct else np.empty(shape, dtype=np.float32)
+            into = out if direct and out is not None else np.empty(shape, dtype=np.float32)
             jit.gather_views(
                 self._src.reshape(-1),
                 heading,
@@ -237,6 +237,7 @@ class LocalView(Observation):
             )
             if out is None or direct:
                 return into
+            assert out is not None
             out[...] = into
             return out
         planes = np.empty((B, N, 2), dtype=np.int64)

@@ -125,9 +125,11 @@ def test_kernels_are_chosen_by_name(monkeypatch: pytest.MonkeyPatch) -> None:
         assert kernels.active() == "numpy" and kernels.compiled() is None
     with kernels.use("numba"):
         assert kernels.compiled() is jit
-    with pytest.raises(ConfigError, match="kernels must be one of numba, numpy"):
-        with kernels.use("fortran"):
-            pass
+    with (
+        pytest.raises(ConfigError, match="kernels must be one of numba, numpy"),
+        kernels.use("fortran"),
+    ):
+        pass
     monkeypatch.setattr(kernels, "_active", None)
     monkeypatch.setenv(kernels.ENV_VAR, "c")
     with pytest.raises(ConfigError, match="AGVMARL_KERNELS must be one of"):
