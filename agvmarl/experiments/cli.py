@@ -1,5 +1,5 @@
-"""Subcommands of the experiment layer: sweep, reproduce, plot, heatmap, watch, collect,
-report."""
+"""Subcommands of the experiment layer: sweep, reproduce, plot, heatmap, transfer, scale,
+watch, collect, report."""
 
 from __future__ import annotations
 
@@ -122,6 +122,52 @@ def register(sub: argparse._SubParsersAction) -> None:
         "named after it); play only the rest",
     )
     p.set_defaults(func=cmd_transfer)
+
+    p = sub.add_parser(
+        "scale",
+        help="the fleet-size study: controllers on generated warehouses of 50-500 AGVs",
+        description="Every controller (the planners, trained runs applied as they are, the "
+        "throughput bound) plays the same held-out episodes on generated warehouses that "
+        "grow with the fleet (agvmarl.experiments.scale.FLEETS). Each (controller, fleet "
+        "size, seed) is a run directory OUT/runs/fleet<N>/<controller>/seed<k>/ (finished "
+        "ones are skipped); then tables/scale.md|csv (deliveries per 100 steps and decision "
+        "time, mean and 95 %% CI over episodes) and figures/scale_throughput and "
+        "scale_decision_time.",
+    )
+    p.add_argument("--out", required=True, help="study folder")
+    p.add_argument(
+        "--fleets", default="50,100,200,500", help="fleet sizes, comma-separated (FLEETS keys)"
+    )
+    p.add_argument(
+        "--planners", default="greedy,whca,pibt", help="planners, comma-separated ('' for none)"
+    )
+    p.add_argument(
+        "--runs",
+        nargs="*",
+        default=[],
+        metavar="RUN",
+        help="trained runs (run directories or results folders with checkpoints)",
+    )
+    p.add_argument("--episodes", type=int, default=5, help="episodes per cell (default 5)")
+    p.add_argument("--seeds", type=int, default=1, help="cells per (controller, fleet size)")
+    p.add_argument("--steps", type=int, default=500, help="episode length (default 500)")
+    p.add_argument(
+        "--cap",
+        action="append",
+        default=[],
+        metavar="CONTROLLER:AGVS=STEPS",
+        help="shorter episodes for one controller at one fleet size, e.g. whca:500=200",
+    )
+    p.add_argument("--workers", type=int, default=1, help="cells at once (default 1)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local")
+    p.add_argument("--address", default=None, help="Ray cluster address (e.g. auto)")
+    p.add_argument("--tables", default=None, help="table folder (default OUT/tables)")
+    p.add_argument("--figures", default=None, help="figure folder (default OUT/figures)")
+    p.add_argument("--format", default="png,svg", help="figure formats (default png,svg)")
+    p.add_argument(
+        "--no-play", action="store_true", help="play nothing: tables and figures of what is there"
+    )
+    p.set_defaults(func=cmd_scale)
 
     p = sub.add_parser("watch", help="replay one greedy episode as a GIF and/or an HTML page")
     p.add_argument("run", nargs="?", metavar="RUN", help="run directory")
@@ -452,6 +498,47 @@ def cmd_heatmap(args: argparse.Namespace) -> int:
         )
     print(f"wrote {path}")
     return 0
+
+
+def cmd_scale(args: argparse.Namespace) -> int:
+    from agvmarl.experiments import scale
+    from agvmarl.experiments.signals import sigterm_as_interrupt
+    from agvmarl.experiments.tables import write_section
+
+    if args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if args.address is not None and args.backend != "ray":
+        raise ConfigError("--address is for --backend ray (the local backend has no cluster)")
+    out = Path(args.out)
+    ok = True
+    if not args.no_play:
+        planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+        runs = scale.learner_sources(args.runs)
+        cells = scale.build_cells(
+            scale.parse_fleets(args.fleets),
+            planners,
+            runs,
+            out,
+            episodes=args.episodes,
+            seeds=args.seeds,
+            steps=args.steps,
+            caps=scale.parse_caps(args.cap),
+        )
+        with sigterm_as_interrupt():
+            report = scale.run_study(cells, args.workers, args.backend, args.address)
+        print(f"{len(report.ran)} cells played, {len(report.skipped)} skipped (finished)")
+        for spec, message in report.failed:
+            print(f"agvmarl: error: {spec.name}: {message}", file=sys.stderr)
+        ok = report.ok
+    groups = scale.read_cells(out)
+    written = write_section(
+        scale.scale_section(groups), Path(args.tables or out / "tables") / "scale.md"
+    )
+    formats = [f.strip() for f in args.format.split(",") if f.strip()]
+    written += scale.draw_scale(groups, args.figures or out / "figures", formats)
+    for path in written:
+        print(f"wrote {path}")
+    return 0 if ok else 1
 
 
 def cmd_transfer(args: argparse.Namespace) -> int:
