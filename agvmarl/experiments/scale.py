@@ -14,8 +14,9 @@ held-out episodes on it:
 
 Each (controller, fleet size, cell seed) is one *cell*, played by :func:`run_cell` into its
 own run directory ``OUT/runs/fleet<N>/<controller>/seed<k>/`` (``config.yaml``,
-``episodes.csv``, ``metrics.csv``, ``status.json``, like a planner's ``agvmarl baseline``
-run), so the grid goes through the sweep's backends (:func:`agvmarl.experiments.sweep.
+``episodes.csv`` and ``status.json``, as a planner's ``agvmarl baseline`` writes them, but no
+``metrics.csv``: it has no training curve, and ``agvmarl plot``/``report`` of a folder above
+it do not take it for a training run), so the grid goes through the sweep's backends (:func:`agvmarl.experiments.sweep.
 run_sweep`: local worker processes or a Ray cluster), a stopped study resumes where it
 stopped, and the tables are read back from the run directories alone.
 
@@ -48,6 +49,7 @@ from agvmarl.experiments.tables import Section, Table, Value
 from agvmarl.provenance import software_versions
 from agvmarl.rundir import HELD_OUT_SEED
 from agvmarl.sim.config import WarehouseConfig
+from agvmarl.sim.core import WarehouseBatch
 from agvmarl.sim.episodes import Policy, evaluate
 from agvmarl.sim.layout import Layout, generate_layout, load_layout
 
@@ -134,17 +136,17 @@ def parse_caps(texts: Sequence[str]) -> dict[tuple[str, int], int]:
     caps: dict[tuple[str, int], int] = {}
     for text in texts:
         try:
-            left, steps = text.split("=")
-            name, agvs = left.rsplit(":", 1)
-            caps[(name.strip(), int(agvs))] = int(steps)
+            left, steps_text = text.split("=")
+            name, agvs_text = left.rsplit(":", 1)
+            caps[(name.strip(), int(agvs_text))] = int(steps_text)
         except ValueError:
             raise ConfigError(
                 f"--cap {text!r}: say CONTROLLER:AGVS=STEPS, e.g. whca:500=200"
             ) from None
-    for (name, agvs), steps in caps.items():
+    for (name, agvs), cap in caps.items():
         fleet_layout(agvs)
-        if steps < 1:
-            raise ConfigError(f"--cap {name}:{agvs}={steps}: steps must be >= 1")
+        if cap < 1:
+            raise ConfigError(f"--cap {name}:{agvs}={cap}: steps must be >= 1")
     return caps
 
 
@@ -336,13 +338,15 @@ def run_cell(spec: RunSpec) -> str:
         if rundir.read_status(out).get("state") == "finished":
             return "finished"
         policy, config = _policy_and_config(spec)
-        layout = load_layout(spec.layout)
+        # One warehouse, built once (its tables take seconds at 500 AGVs) and reset for
+        # each episode by evaluate: the same episodes as a fresh warehouse per episode.
+        batch = WarehouseBatch(load_layout(spec.layout), num_envs=1, config=config)
         rows = []
         start = time.perf_counter()
         for i in range(spec.episodes):
             seed = spec.first_seed + i
             timed = TimedPolicy(policy)
-            result = evaluate(timed, layout, 1, seed, config).with_policy_metrics()
+            result = evaluate(timed, lambda _n: batch, 1, seed).with_policy_metrics()
             episode = result.episodes[0]
             calls = max(timed.calls, 1)
             rows.append(
@@ -362,10 +366,6 @@ def run_cell(spec: RunSpec) -> str:
             rundir.write_config(out, {**cell_config(spec), "env": to_mapping(config)})
             rundir.files(out).episodes.unlink(missing_ok=True)
             rundir.append_episodes(out, list(rows[0]), rows)
-            mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
-            row = {k: mean.get(k, math.nan) for k in rundir.METRIC_COLUMNS}
-            row.update(training_step=0, env_steps=0, wall_time_s=round(wall, 3))
-            rundir.write_metrics(out, rundir.METRIC_COLUMNS, [row])
             status = {
                 "state": "finished",
                 "controller": spec.algo,
@@ -498,8 +498,8 @@ def scale_section(groups: Sequence[Group]) -> Section:
         for name, by_fleet in by_label.items():
             row: list[Value] = [name]
             for n in fleets:
-                g = by_fleet.get(n)
-                values = [] if g is None else g.values.get(metric, [])
+                found = by_fleet.get(n)
+                values = [] if found is None else found.values.get(metric, [])
                 s = summarize(values)
                 if not s.n:
                     row.append("–")
@@ -510,8 +510,13 @@ def scale_section(groups: Sequence[Group]) -> Section:
             if any(cell != "–" for cell in row[1:]):
                 shown.append(tuple(row))
         tables.append(Table(head, tuple(shown), title=title, left=1))
-    capped = sorted({(label(g), g.agvs, min(g.steps)) for g in groups if min(g.steps) < max(
-        max(h.steps) for h in groups if h.agvs == g.agvs)})
+    capped = sorted(
+        {
+            (label(g), g.agvs, min(g.steps))
+            for g in groups
+            if min(g.steps) < max(max(h.steps) for h in groups if h.agvs == g.agvs)
+        }
+    )
     notes = [
         "Mean ± 95 % Student-t half width over the episodes (every episode its own held-out "
         f"seed from {HELD_OUT_SEED}; a trained row pools its runs). Decision time: CPU time "
@@ -584,7 +589,9 @@ def draw_scale(
                     continue
                 x = np.array([n for n, _ in stats], dtype=float)
                 y = np.array([s.mean for _, s in stats])
-                err = np.array([s.half_width if math.isfinite(s.half_width) else 0 for _, s in stats])
+                err = np.array(
+                    [s.half_width if math.isfinite(s.half_width) else 0 for _, s in stats]
+                )
                 if name == BOUND:
                     ax.plot(x, y, ":", color="black", label="throughput bound")
                     continue
