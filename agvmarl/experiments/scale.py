@@ -16,9 +16,10 @@ Each (controller, fleet size, cell seed) is one *cell*, played by :func:`run_cel
 own run directory ``OUT/runs/fleet<N>/<controller>/seed<k>/`` (``config.yaml``,
 ``episodes.csv`` and ``status.json``, as a planner's ``agvmarl baseline`` writes them, but no
 ``metrics.csv``: it has no training curve, and ``agvmarl plot``/``report`` of a folder above
-it do not take it for a training run), so the grid goes through the sweep's backends (:func:`agvmarl.experiments.sweep.
-run_sweep`: local worker processes or a Ray cluster), a stopped study resumes where it
-stopped, and the tables are read back from the run directories alone.
+it do not take it for a training run), so the grid goes through the sweep's backends
+(:func:`agvmarl.experiments.sweep.run_sweep`: local worker processes or a Ray cluster), a
+stopped study resumes where it stopped, and the tables are read back from the run
+directories alone.
 
 Every episode is played on its own (one warehouse, a batch of one), so the decision time is
 that of one warehouse. ``ms_per_step`` is the CPU time of the controller's ``act`` alone
