@@ -581,7 +581,7 @@ def draw_scale(
             ("scale_throughput", "deliveries_per_100_steps", "deliveries per 100 steps", False),
             ("scale_decision_time", "ms_per_step", "decision time (ms per step, one core)", True),
         ):
-            fig, ax = plt.subplots(figsize=(5.2, 3.4), layout="constrained")
+            fig, ax = plt.subplots(figsize=(6.6, 3.4), layout="constrained")
             colour = 0
             for name, rows in by_label.items():
                 stats = [(g.agvs, summarize(g.values.get(metric, []))) for g in rows]
@@ -616,7 +616,7 @@ def draw_scale(
                 ax.set_yscale("log")
             ax.set_xlabel("AGVs (the warehouse grows with the fleet)")
             ax.set_ylabel(ylabel)
-            ax.legend(frameon=False, fontsize=7, loc="best")
+            ax.legend(frameon=False, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
             for fmt in formats:
                 path = out_dir / f"{stem}.{fmt}"
                 fig.savefig(path, dpi=200, metadata={"Date": None} if fmt == "svg" else {})

@@ -111,7 +111,7 @@ def test_two_studies_play_the_same_episodes(tmp_path):
         assert files[0][key].tolist() == pytest.approx(files[1][key].tolist(), nan_ok=True)
 
 
-def test_bad_runs_and_options_are_refused(tmp_path, trained):
+def test_bad_runs_and_options_are_refused(tmp_path, trained, capsys):
     with pytest.raises(AgvmarlError, match="no such directory"):
         scale.learner_sources([tmp_path / "nothing"])
     collected = write_run(
@@ -143,5 +143,9 @@ def test_bad_runs_and_options_are_refused(tmp_path, trained):
         scale.parse_caps(["whca=200"])
     with pytest.raises(ConfigError, match="no controller 'whca'"):
         scale.build_cells([20], ["pibt"], [], tmp_path / "s", caps={("whca", 20): 10})
+    # The command says it in one line, before anything is played.
+    assert main(["scale", "--out", str(tmp_path / "s"), "--runs", str(collected)]) == 2
+    assert "no checkpoints/model.pt" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
     with pytest.raises(AgvmarlError, match="no fleet-size study"):
         scale.read_cells(tmp_path)
