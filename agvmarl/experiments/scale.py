@@ -216,6 +216,13 @@ class CellSpec(RunSpec):
     first_seed: int = HELD_OUT_SEED
     trained_on: str = ""
 
+    @property
+    def name(self) -> str:
+        """``fleet<N>/<controller folder>/seed<k>``: runs of one algorithm trained on
+        different layouts stay apart in the study's log."""
+        path = Path(self.run_dir)
+        return f"{path.parent.parent.name}/{path.parent.name}/{path.name}"
+
 
 def build_cells(
     fleets: Sequence[int],

@@ -42,7 +42,8 @@ def test_a_two_size_study_end_to_end(tmp_path, trained, capsys):
     argv = ["scale", "--out", str(out), "--fleets", "20,50", "--planners", "pibt"]
     argv += ["--runs", str(trained), "--episodes", "2", "--steps", "30", "--format", "png"]
     assert main([*argv, "--cap", "pibt:50=20"]) == 0
-    assert "4 cells played" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "4 cells played" in printed and "fleet50/qmix-small-seed0/seed0: finished" in printed
     cell = out / "runs/fleet50/qmix-small-seed0/seed0"
     config = read_config(cell)
     assert config["generator"] == {**scale.FLEETS[50].params(50)}
