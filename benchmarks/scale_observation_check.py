@@ -4,9 +4,10 @@ fleet-size study (docs/results/README.md, "Fleet size").
 The distance channel of the ``paper`` observation is ``steps to target / (rows + cols - 2)``,
 so one step towards the target changes it by 1/26 on ``small`` but by 1/198 on the 100x100
 warehouse: the gradient the network learnt to follow is 7.6 times flatter there. This plays
-a trained run on the study's warehouses with its own observation and with one whose distance
-channel is put back on ``small``'s scale: ``(d - shift) / 26``, clipped to [0, 1], where
-``shift = max(0, d_centre - 20)`` keeps the AGV's own cell within the range ``small``
+a trained run (of ``small`` or ``large``) on the study's warehouses with its own observation
+and with one whose distance channel is put back on its training layout's scale:
+``(d - shift) / R`` (R = 26 for ``small``, 38 for ``large``), clipped to [0, 1], where
+``shift = max(0, d_centre - 20)`` keeps the AGV's own cell within the range training
 showed it (off-grid cells stay 1, no target stays 0). The observation is registered here,
 for this script only; the simulator is not changed.
 
@@ -30,11 +31,14 @@ from agvmarl.sim.episodes import evaluate
 from agvmarl.sim.observe import OBSERVATIONS, LocalView
 from agvmarl.sim.state import WarehouseState
 
-REFERENCE_NORM = 12 + 16 - 2  # small: 12 x 16 cells
+REFERENCE_NORM = {"small": 12 + 16 - 2, "large": 20 + 20 - 2}  # rows + cols - 2
 
 
 class RescaledView(LocalView):
-    """The ``paper`` view with its distance channel on ``small``'s scale (see above)."""
+    """The ``paper`` view with its distance channel on the training layout's scale (see
+    above; ``reference`` is that layout's rows + cols - 2)."""
+
+    reference = REFERENCE_NORM["small"]
 
     def __call__(self, env: WarehouseState, out: np.ndarray | None = None) -> np.ndarray:
         obs = super().__call__(env, out)
@@ -44,7 +48,7 @@ class RescaledView(LocalView):
         steps = dist * norm
         c = self.view_size // 2
         shift = np.maximum(0.0, steps[:, :, c, c] - 20.0)[:, :, None, None]
-        scaled = np.clip((steps - shift) / REFERENCE_NORM, 0.0, 1.0)
+        scaled = np.clip((steps - shift) / self.reference, 0.0, 1.0)
         scaled[off_grid] = 1.0
         no_target = (self.distances.rows == 0)[:, :, None, None]
         obs[:, :, 1] = np.where(no_target, 0.0, scaled)
@@ -61,6 +65,7 @@ def main() -> None:
     torch.set_num_threads(1)
     OBSERVATIONS["paper-rescaled"] = RescaledView
     source = from_run(args.run)
+    RescaledView.reference = REFERENCE_NORM[source.layout_ref]  # the layout it trained on
     for agvs in (int(x) for x in args.fleets.split(",")):
         layout = fleet_layout(agvs)
         for name in ("paper", "paper-rescaled"):
