@@ -350,7 +350,7 @@ def run_cell(spec: RunSpec) -> str:
         # each episode by evaluate: the same episodes as a fresh warehouse per episode.
         batch = WarehouseBatch(load_layout(spec.layout), num_envs=1, config=config)
         rows = []
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         for i in range(spec.episodes):
             seed = spec.first_seed + i
             timed = TimedPolicy(policy)
@@ -369,7 +369,7 @@ def run_cell(spec: RunSpec) -> str:
                     "wall_ms_per_step": 1000 * timed.wall_s / calls,
                 }
             )
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu
         try:
             rundir.write_config(out, {**cell_config(spec), "env": to_mapping(config)})
             rundir.files(out).episodes.unlink(missing_ok=True)
@@ -379,6 +379,7 @@ def run_cell(spec: RunSpec) -> str:
                 "controller": spec.algo,
                 "episodes": spec.episodes,
                 "wall_time_s": round(wall, 3),
+                "cpu_time_s": round(cpu, 3),  # the cell's cost, whatever else ran
                 "software": software_versions(),
             }
             rundir.write_status(out, status)
