@@ -4,7 +4,8 @@ Two registries, chosen by the warehouse options of the same names:
 
 * :data:`OBSERVATIONS` (``observation``): classes built once per batch, since a local view
   keeps planes current as AGVs move. ``"paper"`` is SPEC §5's default; ``"shortest"``
-  measures the distance channel along shortest paths.
+  measures the distance channel along shortest paths; ``"relative"`` makes that channel
+  scale-free (each cell's distance minus the AGV's own), for warehouses of any size.
 * :data:`STATES` (``state``): global-state builders. ``"visits"`` (the paper's) is the
   normalised visit count; ``"rich"`` adds AGV positions, loads, targets and shelves.
 
@@ -262,10 +263,38 @@ class ShortestView(LocalView):
     distance = "shortest"
 
 
+class RelativeView(ShortestView):
+    """:class:`ShortestView` whose distance channel is scale-free: each cell's shortest-path
+    distance to the target *minus the AGV's own*, in steps, mapped to [0, 1] as
+    ``0.5 + Δ / (4p)`` (``p`` the view's half width) and clipped; walls, unreachable cells
+    and cells off the grid read 1.0, and every cell reads 0 when the AGV has no target.
+
+    The SPEC §5 channel divides distances by the layout's ``rows + cols - 2``, so a policy
+    trained on a 10x10 warehouse sees slopes several times flatter in a 100x100 one; this
+    channel reads the same wherever the AGV stands in a warehouse of any size (the fleet-size
+    study, docs/results/README.md "Fleet size").
+    """
+
+    def __call__(self, env: WarehouseState, out: np.ndarray | None = None) -> np.ndarray:
+        views = super().__call__(env, out)
+        p, norm = self.grid.pad, self.grid.norm
+        dist = views[:, :, 1]  # (B, N, v, v) steps / norm
+        steps = (dist - dist[:, :, p : p + 1, p : p + 1]) * np.float32(norm)
+        rel = np.clip(0.5 + steps / np.float32(4 * p), 0.0, 1.0)
+        rel[dist == np.float32(1.0)] = 1.0  # a wall, an unreachable cell, off the grid (exactly 1)
+        rel[self.distances.rows == 0] = 0.0  # no target
+        views[:, :, 1] = rel
+        return views
+
+    def high(self) -> np.ndarray:
+        return np.ones(self.shape, dtype=np.float32)
+
+
 # The ``observation`` option: name -> builder class.
 OBSERVATIONS: dict[str, type[Observation]] = {
     "paper": LocalView,
     "shortest": ShortestView,
+    "relative": RelativeView,
 }
 
 

@@ -20,6 +20,7 @@ from agvmarl.sim.config import (
 )
 from agvmarl.sim.core import WarehouseBatch
 from agvmarl.sim.grid import DISTANCES
+from agvmarl.sim.layout import generate_layout
 from agvmarl.sim.observe import OBSERVATIONS, STATES
 from agvmarl.sim.rewards import REWARDS, Progress
 from agvmarl.sim.tasks import PICKING, TO_PSE
@@ -266,3 +267,41 @@ def test_distance_option_says_what_replaced_it(make) -> None:
     message = str(info.value)
     assert "distance" in message and "replaced" in message and "\n" not in message
     assert "observation=shortest" in message and "reward=shortest" in message
+
+
+@pytest.mark.parametrize(
+    "layout", ["small", generate_layout(block_rows=4, block_cols=4, stations=3, seed=5)]
+)
+def test_relative_distance_channel_is_each_neighbours_step_difference(layout) -> None:
+    """Around the AGV, ``relative`` reads ``0.5 + (d(cell) - d(own cell)) / (4p)`` in steps
+    of the shortest-path distance, whatever the warehouse's size; walls and cells off the
+    grid read 1.0, and a view without a target is all 0."""
+    env = WarehouseBatch(layout, num_envs=2, observation="relative", max_steps=60)
+    env.reset(seed=3)
+    rng = np.random.default_rng(2)
+    p = env.config.view_size // 2
+    rows, cols = env.layout.rows, env.layout.cols
+    seen_target = 0
+    for _ in range(60):
+        obs = env.observations()
+        for b in range(2):
+            for n in range(env.n_agents):
+                target, pos = int(env.target[b, n]), int(env.pos[b, n])
+                if target < 0:
+                    assert (obs[b, n, 1] == 0).all()
+                    continue
+                seen_target += 1
+                d = env.shortest_distances(target, bool(env.loaded[b, n])).astype(np.int64)
+                assert obs[b, n, 1, p, p] == 0.5
+                expected = []
+                r, c = divmod(pos, cols)
+                for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                    rr, cc = r + dr, c + dc
+                    inside = 0 <= rr < rows and 0 <= cc < cols
+                    far = not inside or d[rr * cols + cc] >= rows * cols
+                    step = 0 if far else d[rr * cols + cc] - d[pos]
+                    expected.append(1.0 if far else min(1.0, max(0.0, 0.5 + step / (4 * p))))
+                got = [obs[b, n, 1, p + dr, p + dc] for dr, dc in _ACTION_CELLS[1:]]
+                np.testing.assert_allclose(sorted(got), sorted(expected), rtol=1e-6)
+        env.step(env.choose(rng.random((2, env.n_agents, 5)), return_masks=False)[0])
+    assert seen_target > 100
