@@ -29,16 +29,21 @@ from agvmarl.errors import ConfigError
 from agvmarl.limits import MAX_EPISODES, check_at_most
 from agvmarl.rundir import MAX_RUN_SEED
 
-# Keys an algorithm preset may set; everything else belongs to run presets or --set.
-ALGO_KEYS = frozenset({"mixer", "w_global", "w_local"})
+# The keys that make an algorithm. A preset file setting ``family`` or ``mixer`` is an
+# algorithm preset (it may also set its family's hyperparameters: a PPO preset sets
+# num_envs, lr, ...); any other preset file is a run preset.
+ALGO_KEYS = frozenset({"family", "mixer", "w_global", "w_local", "central_critic"})
+ALGO_MARKERS = frozenset({"family", "mixer"})
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything a learner run depends on. Defaults follow SPEC §8 where it fixes them.
 
-    Budgets are counted in *training steps* (one gradient update each, SPEC §8) and in
-    environment steps (one step of one warehouse).
+    Budgets of the Q-learners (``family: q``) are counted in *training steps* (one gradient
+    update each, SPEC §8): ``total_steps``, ``eval_every``, ``checkpoint_every``. Those of
+    the PPO learners (``family: ppo``) in *environment steps* (one step of one warehouse):
+    ``total_env_steps``, ``eval_every_env_steps``, ``checkpoint_every_env_steps``.
     """
 
     # --- what is trained where
@@ -52,9 +57,15 @@ class TrainConfig:
     env: dict[str, Any] = opt({}, "warehouse options (WarehouseConfig), --set env.KEY=VALUE")
 
     # --- algorithm (SPEC §8 table)
+    family: str = opt("q", "learner family: q (replay, TD losses) or ppo (on-policy actor-critic)")
     mixer: str = opt("qmix", "forms Q_tot from the agents' Q (agvmarl.learn.mixers.MIXERS)")
-    w_global: float = opt(1.0, "weight of the global TD loss of Q_tot on the team reward")
-    w_local: float = opt(1.0, "weight of the sum of the agents' local TD losses (own rewards)")
+    w_global: float = opt(
+        1.0, "q: weight of the global TD loss of Q_tot; ppo: of the team advantage"
+    )
+    w_local: float = opt(
+        1.0, "q: weight of the agents' local TD losses; ppo: of each AGV's own advantage"
+    )
+    central_critic: bool = opt(False, "ppo: the critic also sees the global state (MAPPO)")
     gamma: float = opt(0.99, "discount factor")
     double_q: bool = opt(True, "the online network picks the next action, the target values it")
 
@@ -62,7 +73,8 @@ class TrainConfig:
     obs_channels: list[int] = opt([16], "conv layers of the observation encoder, 3x3")
     obs_stride: int = opt(2, "stride of the observation convolutions")
     obs_hidden: int = opt(64, "width of the MLP after the observation encoder")
-    rnn_hidden: int = opt(64, "width of the GRU")
+    rnn: bool = opt(True, "recurrent agent network (a GRU); false: a feed-forward layer")
+    rnn_hidden: int = opt(64, "width of the GRU (or of the feed-forward layer replacing it)")
     head_hidden: int = opt(64, "width of the MLP after the GRU")
     agent_id: bool = opt(False, "append a one-hot agent id to the encoded observation")
     state_channels: list[int] = opt([8, 16], "conv layers of the state encoder, 3x3, stride 2")
@@ -105,6 +117,19 @@ class TrainConfig:
     log_every: int = opt(10, "training steps between TensorBoard loss scalars")
     checkpoint_every: int = opt(500, "training steps between checkpoints (and at the end)")
 
+    # --- PPO (family ppo): budgets in env steps, one iteration = rollout_steps x num_envs
+    total_env_steps: int = opt(2_000_000, "ppo: environment steps of the run")
+    eval_every_env_steps: int = opt(100_000, "ppo: env steps between evaluations")
+    checkpoint_every_env_steps: int = opt(500_000, "ppo: env steps between checkpoints")
+    ppo_epochs: int = opt(4, "ppo: passes over each rollout")
+    minibatches: int = opt(4, "ppo: minibatches per epoch (the environments split)")
+    clip: float = opt(0.2, "ppo: clip range of the probability ratio")
+    gae_lambda: float = opt(0.95, "ppo: λ of generalised advantage estimation")
+    entropy_coef: float = opt(0.01, "ppo: weight of the entropy bonus")
+    value_coef: float = opt(0.5, "ppo: weight of the value loss")
+    value_norm: bool = opt(True, "ppo: the critic predicts returns normalised by running stats")
+    critic_hidden: int = opt(128, "ppo: width of the critic's MLP")
+
     def validate(self) -> None:
         positive = (
             "obs_hidden",
@@ -125,6 +150,12 @@ class TrainConfig:
             "eval_batch",
             "log_every",
             "checkpoint_every",
+            "total_env_steps",
+            "eval_every_env_steps",
+            "checkpoint_every_env_steps",
+            "ppo_epochs",
+            "minibatches",
+            "critic_hidden",
         )
         for name in positive:
             value = getattr(self, name)
@@ -143,8 +174,12 @@ class TrainConfig:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         # Imported here, not at the top: the registry holds torch modules, and this module is
         # imported where torch is not wanted (``agvmarl --help`` builds every parser).
+        from agvmarl.learn.families import FAMILIES
         from agvmarl.learn.mixers import MIXERS, no_mixer
 
+        if self.family not in FAMILIES:
+            raise ConfigError(f"family must be one of {', '.join(FAMILIES)}; got {self.family!r}")
+        self._check_algo_names_the_family()
         if self.mixer not in MIXERS:
             raise ConfigError(f"mixer must be one of {', '.join(MIXERS)}; got {self.mixer!r}")
         if self.w_global < 0 or self.w_local < 0 or self.w_global + self.w_local <= 0:
@@ -152,7 +187,9 @@ class TrainConfig:
                 f"w_global and w_local must be >= 0 and not both 0; got "
                 f"{self.w_global}, {self.w_local}"
             )
-        if MIXERS[self.mixer] is no_mixer and self.w_global > 0:
+        if self.family == "ppo":
+            self._validate_ppo()
+        elif MIXERS[self.mixer] is no_mixer and self.w_global > 0:
             raise ConfigError(f"mixer={self.mixer} has no Q_tot: set w_global=0 (that is IQL)")
         self._check_algo_names_the_mixer()
         if not 0.0 <= self.gamma <= 1.0:
@@ -197,6 +234,38 @@ class TrainConfig:
             "agvmarl.limits.MAX_EPISODES: the episodes simulated at once",
         )
 
+    def _validate_ppo(self) -> None:
+        if self.mixer != "none":
+            raise ConfigError(f"family ppo has no mixer: set mixer=none, got {self.mixer!r}")
+        if self.w_global > 0 and not self.central_critic:
+            raise ConfigError(
+                "w_global > 0 (the team advantage) needs central_critic=true: a critic of one "
+                "AGV's observation cannot value the team's return"
+            )
+        if not 0.0 < self.clip < 1.0:
+            raise ConfigError(f"clip must be in (0, 1), got {self.clip}")
+        if not 0.0 <= self.gae_lambda <= 1.0:
+            raise ConfigError(f"gae_lambda must be in [0, 1], got {self.gae_lambda}")
+        for name in ("entropy_coef", "value_coef"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.minibatches > self.num_envs:
+            raise ConfigError(
+                f"minibatches ({self.minibatches}) must be <= num_envs ({self.num_envs}): "
+                "each minibatch is a slice of the environments"
+            )
+
+    def _check_algo_names_the_family(self) -> None:
+        """``algo`` labels the run: its family must be the preset's."""
+        preset = algo_preset(self.algo)
+        family = preset.get("family", "q")
+        if self.family != family:
+            fits = [a for a, keys in ALGOS.items() if keys.get("family", "q") == self.family]
+            raise ConfigError(
+                f"algo {self.algo} is of family {family}; family={self.family} is another "
+                f"algorithm: use --algo {' or '.join(fits) or '(none)'}"
+            )
+
     def _check_algo_names_the_mixer(self) -> None:
         """``algo`` must be an algorithm preset, and its mixer the one this config trains:
         runs are labelled by ``algo``, so ``--algo iql --set mixer=qmix`` would plot a QMIX
@@ -235,7 +304,7 @@ def _read_presets() -> tuple[dict[str, dict[str, Any]], dict[str, dict[str, Any]
         data = yaml.safe_load(entry.read_text()) or {}
         if not isinstance(data, dict):
             raise ConfigError(f"preset {name!r} is not a mapping")
-        (algos if set(data) <= ALGO_KEYS else runs)[name] = data
+        (algos if set(data) & ALGO_MARKERS else runs)[name] = data
     return algos, runs
 
 

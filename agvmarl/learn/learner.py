@@ -41,6 +41,7 @@ def build_agent(
         head_hidden=cfg.head_hidden,
         agent_id=cfg.agent_id,
         stride=cfg.obs_stride,
+        recurrent=cfg.rnn,
     )
 
 

@@ -1,4 +1,6 @@
-"""The shared agent network: observation -> encoder -> MLP -> GRU -> MLP -> Q per action.
+"""The shared agent network: observation -> encoder -> MLP -> GRU -> MLP -> Q per action
+(or, for the PPO learners, logits per action; ``recurrent=False`` puts a feed-forward layer
+where the GRU was), and the PPO learners' :class:`CriticNetwork`.
 
 Image-shaped observations ``(C, H, W)`` (or ``(H, W)``) go through a small CNN, flat vectors
 ``(D,)`` through a linear layer, so the same network serves our warehouse and any PettingZoo
@@ -108,6 +110,9 @@ class AgentNetwork(nn.Module):
             of its 3x3 convolutions.
         obs_hidden, rnn_hidden, head_hidden: widths of the MLP, GRU and head.
         agent_id: append a one-hot agent id after the encoder.
+        recurrent: a GRU (True) or a feed-forward ``Linear + ReLU`` of the same width
+            (False): the hidden state then passes through unchanged (zeros), so callers
+            treat both alike.
     """
 
     def __init__(
@@ -121,6 +126,7 @@ class AgentNetwork(nn.Module):
         head_hidden: int = 64,
         agent_id: bool = False,
         stride: int = 2,
+        recurrent: bool = True,
     ) -> None:
         super().__init__()
         self.obs_shape = tuple(int(s) for s in obs_shape)
@@ -128,8 +134,13 @@ class AgentNetwork(nn.Module):
         self.rnn_hidden = rnn_hidden
         self.encoder = Encoder(self.obs_shape, channels, obs_hidden, stride=stride)
         self.agent_id = agent_id
+        self.recurrent = recurrent
         gru_in = obs_hidden + (n_agents if agent_id else 0)
-        self.gru = nn.GRU(gru_in, rnn_hidden, batch_first=True)
+        # Named apart: a recurrent network's weights keep their names (gru.*) in checkpoints.
+        if recurrent:
+            self.gru = nn.GRU(gru_in, rnn_hidden, batch_first=True)
+        else:
+            self.ff = nn.Sequential(nn.Linear(gru_in, rnn_hidden), nn.ReLU())
         self.head = nn.Sequential(
             nn.Linear(rnn_hidden, head_hidden), nn.ReLU(), nn.Linear(head_hidden, n_actions)
         )
@@ -162,6 +173,8 @@ class AgentNetwork(nn.Module):
     def forward(self, obs: torch.Tensor, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One step. ``obs (B, N, *obs_shape)``, ``hidden (B, N, H)`` -> ``q (B, N, A)``, h'."""
         B, N = obs.shape[:2]
+        if not self.recurrent:
+            return self.head(self.ff(self._features(obs))), hidden
         x = self._features(obs).reshape(B * N, 1, -1)
         out, _ = self.gru(x, hidden.reshape(1, B * N, -1))
         h = out[:, 0]
@@ -177,6 +190,8 @@ class AgentNetwork(nn.Module):
         Returns ``q (B, T, N, A)`` and the final hidden state ``(B, N, H)``.
         """
         B, T, N = obs.shape[:3]
+        if not self.recurrent:
+            return self.head(self.ff(self._features(obs))), hidden
         # Encoder and head run on all steps at once; the GRU runs fused over each stretch
         # of steps without a reset (usually the whole sequence).
         x = self._features(obs).reshape(B, T, N, -1).transpose(1, 2).reshape(B * N, T, -1)
@@ -196,6 +211,57 @@ class AgentNetwork(nn.Module):
         hs = torch.cat(outs, dim=1) if len(outs) > 1 else outs[0]  # (B*N, T, H)
         hs = hs.reshape(B, N, T, -1).transpose(1, 2)
         return self.head(hs), h.reshape(B, N, -1)
+
+
+class CriticNetwork(nn.Module):
+    """The PPO learners' shared critic: values of each AGV from its own observation and,
+    centralised (``state_shape`` given), the global state too.
+
+    ``obs (..., N, *obs_shape)`` and ``state (..., *state_shape)`` -> ``(..., N, heads)``
+    values (head 0: the team return, head 1: the AGV's own return). Feed-forward: an
+    observation encoder (and a state encoder whose code every AGV of the step shares),
+    then an MLP of width ``hidden``.
+    """
+
+    def __init__(
+        self,
+        obs_shape: Sequence[int],
+        state_shape: Sequence[int] | None,
+        channels: Sequence[int],
+        obs_hidden: int,
+        state_channels: Sequence[int],
+        state_embed: int,
+        hidden: int,
+        stride: int = 2,
+        state_pool: int = 0,
+        heads: int = 2,
+    ) -> None:
+        super().__init__()
+        self.obs_shape = tuple(int(s) for s in obs_shape)
+        self.obs_encoder = Encoder(self.obs_shape, channels, obs_hidden, stride=stride)
+        width = obs_hidden
+        self.state_shape: tuple[int, ...] | None = None
+        if state_shape is not None:
+            self.state_shape = tuple(int(s) for s in state_shape)
+            self.state_encoder = Encoder(
+                self.state_shape, state_channels, state_embed, stride=2, pool=state_pool
+            )
+            width += state_embed
+        self.mlp = nn.Sequential(
+            nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU()
+        )
+        self.out = nn.Linear(hidden, heads)
+
+    def forward(self, obs: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
+        lead = obs.shape[: obs.dim() - len(self.obs_shape)]  # (..., N)
+        x = self.obs_encoder(obs.reshape(-1, *self.obs_shape)).reshape(*lead, -1)
+        if self.state_shape is not None:
+            if state is None:
+                raise ValueError("a centralised critic needs the global state")
+            s = self.state_encoder(state.reshape(-1, *self.state_shape))
+            s = s.reshape(*lead[:-1], 1, -1).expand(*lead, -1)
+            x = torch.cat([x, s], dim=-1)
+        return self.out(self.mlp(x))
 
 
 class FlatAgentNetwork(nn.Module):

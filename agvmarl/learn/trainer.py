@@ -1,9 +1,15 @@
-"""The training loop and the run directory it writes.
+"""The training loop and the run directory it writes, once for every learner family.
 
-One iteration: collect ``rollout_steps`` batched ε-greedy steps in ``num_envs``
-environments, store finished episodes, then (once ``learning_starts`` episodes are stored)
-one training step on ``batch_size`` sampled chunks. Every ``eval_every`` training steps
-``eval_episodes`` greedy episodes are run (and once before training, as step 0).
+:class:`Trainer` owns a run's lifecycle: the run directory and its lock, ``status.json``,
+signals, the evaluation cadence, checkpoints, divergence checks and logging. What a training
+step is belongs to the run's *family* (:data:`agvmarl.learn.families.FAMILIES`, chosen by the
+``family`` key of its algorithm preset): the off-policy Q family
+(:class:`agvmarl.learn.offpolicy.QFamily`: ε-greedy collection into a replay buffer, one TD
+update per training step; budgets in training steps) or the on-policy PPO family
+(:class:`agvmarl.learn.ppo.PPOFamily`: one rollout of all environments and its epochs of
+updates per training step; budgets in environment steps). Each time the family's clock
+passes a multiple of its ``eval_every`` ``eval_episodes`` greedy episodes are run (and once
+before training, as step 0).
 
 The run directory (:mod:`agvmarl.rundir`): ``config.yaml`` (the resolved TrainConfig),
 ``metrics.csv`` (one row per evaluation: the means of its episodes), ``episodes.csv`` (one
@@ -32,31 +38,26 @@ Nothing is lost, nothing mixed up (docs/learners.md, "Checkpoints and resuming")
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 import shutil
 import signal
 import sys
 import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
-import numpy as np
 import torch
 
 from agvmarl import rundir
 from agvmarl.config import from_mapping, to_mapping
 from agvmarl.errors import AgvmarlError, CheckpointError, ConfigError
 from agvmarl.learn import checkpoint as ckpt
-from agvmarl.learn.buffer import Chunks, EpisodeBuffer, chunk_bytes, episode_step_bytes
 from agvmarl.learn.config import TrainConfig
 from agvmarl.learn.envs import BatchedEnv, EnvSpec
-from agvmarl.learn.learner import Learner, build_agent, build_mixer
+from agvmarl.learn.offpolicy import epsilon_at, episode_steps, memory_estimate
 from agvmarl.learn.policy import EVAL_MAX_STEPS, LearnedPolicy
-from agvmarl.learn.rollout import Collector
 from agvmarl.limits import check_memory
 from agvmarl.provenance import software_versions
 from agvmarl.sim.episodes import EvalResult, evaluate
@@ -72,61 +73,44 @@ def _warn(text: str) -> None:
     print(f"agvmarl: warning: {text}", file=sys.stderr, flush=True)
 
 
-def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
-    """Linear decay from ``epsilon_start`` to ``epsilon_end`` over ``epsilon_anneal_steps``."""
-    if cfg.epsilon_anneal_steps <= 0:
-        return cfg.epsilon_end
-    frac = min(1.0, env_steps / cfg.epsilon_anneal_steps)
-    return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
+__all__ = ["Budget", "Trainer", "TrainingFailed", "epsilon_at", "episode_steps", "memory_estimate"]
 
 
-def episode_steps(env: Any) -> int:
-    """Steps of an episode of ``env``: our warehouse's ``max_steps``; 500 where unknown."""
-    return int(getattr(getattr(env, "config", None), "max_steps", 0) or 500)
+@dataclass(frozen=True)
+class Budget:
+    """A family's budget and cadences, in its own ``unit`` (its :meth:`Family.clock`)."""
+
+    total: int
+    eval_every: int
+    checkpoint_every: int
+    unit: str  # "training steps" or "env steps"
 
 
-def memory_estimate(cfg: TrainConfig, spec: EnvSpec, env: BatchedEnv) -> dict[str, int]:
-    """About the bytes of a run's parts, by name, from its config and its environment's
-    sizes, before the networks, replay buffer and evaluation batches are built (the
-    training environments ``env`` are counted though already built). Rough where noted:
-    it is for refusing what cannot fit, not a bound."""
-    N, A = env.n_agents, env.n_actions
-    obs_shape, state_shape = tuple(env.obs_shape), tuple(env.state_shape)
-    T = episode_steps(env)
-    L = cfg.chunk_len or T
-    # Parameter counts from networks built on the meta device (which allocates nothing and
-    # leaves the random generators alone; forked all the same).
-    with torch.random.fork_rng(devices=[]), torch.device("meta"):
-        agent = build_agent(cfg, obs_shape, N, A)
-        mixer = build_mixer(cfg, N, state_shape)
-    p_agent = sum(p.numel() for p in agent.parameters())
-    p_mixer = sum(p.numel() for p in mixer.parameters()) if mixer is not None else 0
-    W = cfg.burn_in + L + 1
-    # Rough: per (sequence step, agent) the encoder's input and feature maps, its output,
-    # the GRU's gates and state and the head; kept for the backward pass, with gradients.
-    per_item = 2 * int(np.prod(obs_shape)) + cfg.obs_hidden + 4 * cfg.rnn_hidden
-    per_item += cfg.head_hidden + A
-    E = cfg.eval_batch * cfg.eval_episodes
-    batch = chunk_bytes(cfg.batch_size, L, cfg.burn_in, N, A, obs_shape, state_shape)
-    parts = {
-        "replay buffer": EpisodeBuffer.estimate_bytes(
-            cfg.buffer_size, N, A, obs_shape, state_shape, T + 1, cfg.replay_compression
-        ),
-        # Weights, target copies, gradients and Adam's two moments; the agent network's
-        # snapshots awaiting evaluation.
-        "networks": 4 * (5 * (p_agent + p_mixer) + cfg.eval_batch * p_agent),
-        # The batch, a prefetched one and the batch as tensors; the activations.
-        "training batch": 3 * batch + 3 * 4 * cfg.batch_size * W * N * per_item,
-        # The steps of the episodes being collected, and once more when they are stacked.
-        "collected episodes": 2
-        * cfg.num_envs
-        * (T + 1)
-        * episode_step_bytes(N, A, obs_shape, state_shape),
-    }
-    if spec.memory is not None:
-        parts["environments"] = spec.memory(cfg.num_envs)
-        parts["evaluation environments"] = spec.memory(E)
-    return parts
+class Family(Protocol):
+    """What :class:`Trainer` needs of a learner family (``agvmarl.learn.families``)."""
+
+    memory_advice: str
+    collector: Any  # env_steps, sim_time, sim_cpu, act_time; state_dict for last.pt
+
+    @property
+    def agent(self) -> torch.nn.Module: ...
+    @property
+    def optimizer(self) -> torch.optim.Optimizer: ...
+    @staticmethod
+    def memory_estimate(cfg: TrainConfig, spec: EnvSpec, env: BatchedEnv) -> dict[str, int]: ...
+    def budget(self) -> Budget: ...
+    def clock(self, step: int) -> int: ...
+    def train_step(self) -> dict[str, float] | None: ...
+    def waiting_text(self) -> str: ...
+    def bar_text(self) -> str: ...
+    def close(self) -> None: ...
+    def status(self) -> dict[str, Any]: ...
+    def log(self, writer: Any, step: int) -> None: ...
+    def modules(self) -> dict[str, torch.nn.Module | None]: ...
+    def model_state(self) -> dict[str, Any]: ...
+    def before_checkpoint(self) -> None: ...
+    def state_dict(self) -> dict[str, Any]: ...
+    def load_state_dict(self, d: dict[str, Any]) -> bool: ...
 
 
 @dataclass
@@ -270,39 +254,22 @@ class Trainer:
             "n_agents": e.n_agents,
             "n_actions": e.n_actions,
         }
+        from agvmarl.learn.families import FAMILIES
+
+        family_cls = FAMILIES[cfg.family]
         # Before the networks, the buffer and the evaluation batches are allocated.
         check_memory(
-            memory_estimate(cfg, env, e),
+            family_cls.memory_estimate(cfg, env, e),
             f"this run ({cfg.algo} on {env.name})",
-            "lower buffer_size, batch_size, chunk_len, num_envs, eval_episodes x eval_batch, "
-            "the network widths or env.max_steps",
+            family_cls.memory_advice,
         )
-        self.learner = Learner(
-            cfg, tuple(e.obs_shape), tuple(e.state_shape), e.n_agents, e.n_actions, self.device
-        )
-        self.buffer = EpisodeBuffer(
-            cfg.buffer_size,
-            e.n_agents,
-            e.n_actions,
-            e.obs_shape,
-            e.state_shape,
-            block=cfg.replay_block,
-            compression=cfg.replay_compression,
-            float_bits=cfg.replay_float_bits,
-        )
-        self.sample_rng = np.random.default_rng([cfg.seed, 1])
-        self.collector = Collector(
-            self.env,
-            self.learner.agent,
-            self.device,
-            cfg.seed,
-            np.random.default_rng([cfg.seed, 2]),
-        )
+        self.timers = Timers()
+        self.family: Family = family_cls(cfg, e, self.device, self.timers)
+        self.collector = self.family.collector
         self.step = 0
         self.evals = 0
         self.wall_offset = 0.0
         self.cpu_offset = 0.0
-        self.timers = Timers()
         self._main_cpu_start = time.thread_time()  # reset when training starts (run())
         self.last_eval: dict[str, float] = {}
         self.last_stats: dict[str, float] = {}
@@ -313,9 +280,6 @@ class Trainer:
         self._stop = StopRequest()
         self.writer: Any = None
         self.env_steps_writer: Any = None  # TensorBoard's evaluation scalars by env steps
-        self._pool: ThreadPoolExecutor | None = None
-        self._future: Future[Chunks] | None = None
-        self._ready: Chunks | None = None  # a prefetched batch not yet trained on
         if resume:
             self._load()
 
@@ -324,10 +288,17 @@ class Trainer:
         """The signal (SIGINT, SIGTERM) that stopped the run, if one did."""
         return self._stop.signum
 
-    # ------------------------------------------------------------------ paths and files
     @property
-    def chunk_len(self) -> int:
-        return self.cfg.chunk_len or episode_steps(self.env)
+    def learner(self) -> Any:
+        """The family's learner (networks, optimiser)."""
+        return self.family.learner  # type: ignore[attr-defined]
+
+    @property
+    def buffer(self) -> Any:
+        """The Q family's replay buffer (AttributeError for an on-policy family)."""
+        return self.family.buffer  # type: ignore[attr-defined]
+
+    # ------------------------------------------------------------------ paths and files
 
     def wall_time(self) -> float:
         return self.wall_offset + (time.perf_counter() - self._t_start)
@@ -347,8 +318,8 @@ class Trainer:
             "training_step": self.step,
             "checkpoint_step": self.checkpoint_step,
             "total_steps": self.cfg.total_steps,
+            "budget": {"total": self.budget.total, "unit": self.budget.unit},
             "env_steps": self.collector.env_steps,
-            "episodes_stored": len(self.buffer),
             "wall_time_s": round(wall, 3),
             # CPU seconds of this process (all threads): on a shared machine the honest
             # measure of the work, as wall time also counts other people's processes.
@@ -375,8 +346,7 @@ class Trainer:
                 "sim_fraction": round(sim_cpu / max(main_cpu, 1e-9), 4),
                 "eval": round(t.eval_cpu, 3),
             },
-            "replay_bytes": self.buffer.nbytes,
-            "replay_bytes_per_episode": round(self.buffer.nbytes / max(len(self.buffer), 1)),
+            **self.family.status(),
             "exact_resume": self.exact_resume,
             **({"config_changes": self.config_changes} if self.config_changes else {}),
             "last_eval": self.last_eval,
@@ -403,7 +373,7 @@ class Trainer:
         if bad is not None:
             raise self._diverged(f"{bad} became non-finite")
         self.flush_evals()  # checkpoints never hold pending evaluations
-        self._join_prefetch()  # ... but may hold the batch of the next training step
+        self.family.before_checkpoint()
         now = time.thread_time()
         self.timers.main_cpu += now - self._main_cpu_start
         self._main_cpu_start = now
@@ -415,8 +385,8 @@ class Trainer:
             "env": self.spec.name,
             "warehouse": self.spec.warehouse,
             "training_step": self.step,
-            "agent": self.learner.agent.state_dict(),
-            "mixer": (self.learner.mixer.state_dict() if self.learner.mixer is not None else None),
+            "agent": self.family.agent.state_dict(),
+            **self.family.model_state(),
         }
         last = {
             "config": cfg_map,
@@ -426,15 +396,11 @@ class Trainer:
             "wall_time": self.wall_time(),
             "cpu_time": self.cpu_offset + time.process_time() - self._cpu_start,
             "timers": to_mapping(self.timers),
-            "learner": self.learner.state_dict(),
-            "buffer": self.buffer.state_dict(),
-            "collector": self.collector.state_dict(),
-            "sample_rng": self.sample_rng.bit_generator.state,
+            **self.family.state_dict(),
             "torch_rng": torch.get_rng_state(),
             "columns": self._columns,
             "episode_columns": self._episode_columns,
             "last_eval": self.last_eval,
-            "prefetched": dataclasses.asdict(self._ready) if self._ready else None,
             "config_changes": self.config_changes,
         }
         ckpt.save_together([(model, self.files.model), (last, self.files.last)])
@@ -443,20 +409,13 @@ class Trainer:
 
     def _non_finite_tensor(self) -> str | None:
         """The name of a network parameter or optimiser state holding a NaN or infinity."""
-        learner = self.learner
-        modules = {
-            "agent": learner.agent,
-            "mixer": learner.mixer,
-            "target agent": learner.target_agent,
-            "target mixer": learner.target_mixer,
-        }
-        for what, module in modules.items():
+        for what, module in self.family.modules().items():
             if module is None:
                 continue
             for name, tensor in module.named_parameters():
                 if not bool(torch.isfinite(tensor).all()):
                     return f"{what} parameter {name}"
-        for state in learner.optimizer.state.values():
+        for state in self.family.optimizer.state.values():
             for name, tensor in state.items():
                 if torch.is_tensor(tensor) and not bool(torch.isfinite(tensor).all()):
                     return f"optimiser state {name}"
@@ -472,9 +431,7 @@ class Trainer:
                 f"{path}: environment sizes {d.get('shapes')} differ from {self.shapes}"
             )
         try:
-            self.learner.load_state_dict(d["learner"])
-            self.buffer.load_state_dict(d["buffer"])
-            self.exact_resume = self.collector.load_state_dict(d["collector"])
+            self.exact_resume = self.family.load_state_dict(d)
         except CheckpointError:
             raise
         except Exception as exc:
@@ -490,9 +447,8 @@ class Trainer:
             )
         # A resume may change how the optimiser steps (agvmarl.learn.cli.RESUME_MAY_CHANGE):
         # the config's values win over the ones saved with the optimiser's state.
-        for group in self.learner.optimizer.param_groups:
+        for group in self.family.optimizer.param_groups:
             group["lr"], group["eps"] = self.cfg.lr, self.cfg.adam_eps
-        self.sample_rng.bit_generator.state = d["sample_rng"]
         torch.set_rng_state(d["torch_rng"].cpu())  # map_location may have moved it
         self.step, self.evals = int(d["step"]), int(d["evals"])
         self.checkpoint_step = self.step
@@ -505,8 +461,6 @@ class Trainer:
         self.cpu_offset = float(d.get("cpu_time", 0.0))
         self.timers = from_mapping(Timers, d["timers"])
         self.last_eval = dict(d.get("last_eval") or {})
-        if d.get("prefetched") is not None:
-            self._ready = Chunks(**d["prefetched"])
         if d.get("columns"):
             self._columns = list(d["columns"])
         if d.get("episode_columns"):
@@ -521,7 +475,7 @@ class Trainer:
     def evaluate(self) -> None:
         """Snapshot the agent network now; snapshots are evaluated ``eval_batch`` at a time
         (:meth:`flush_evals`), each on its own seeds, so batching never changes a result."""
-        snap = copy.deepcopy(self.learner.agent).eval().requires_grad_(False)
+        snap = copy.deepcopy(self.family.agent).eval().requires_grad_(False)
         self.pending.append(
             {
                 "agent": snap,
@@ -583,30 +537,6 @@ class Trainer:
                     self.env_steps_writer.add_scalar(f"eval_by_env_steps/{key}", v, p["env_steps"])
         self.pending = []
 
-    # ------------------------------------------------------------------ sampling
-    def _sample(self) -> Chunks:
-        cfg = self.cfg
-        return self.buffer.sample(cfg.batch_size, self.chunk_len, cfg.burn_in, self.sample_rng)
-
-    def _join_prefetch(self) -> None:
-        if self._future is not None:
-            self._ready = self._future.result()
-            self._future = None
-
-    def _next_batch(self) -> Chunks:
-        """The batch of this training step. With ``prefetch``, the next one is sampled in a
-        worker thread while this one trains (zlib and NumPy release the GIL); it is drawn
-        from the buffer as it is now, so results stay deterministic."""
-        self._join_prefetch()
-        batch, self._ready = self._ready, None
-        if batch is None:
-            batch = self._sample()
-        if self.cfg.prefetch:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sample")
-            self._future = self._pool.submit(self._sample)
-        return batch
-
     # ------------------------------------------------------------------ the loop
     def run(self, stop_at: int | None = None) -> dict[str, Any]:
         """Train to ``total_steps`` (or until Ctrl-C, or ``stop_at`` training steps, which
@@ -631,7 +561,8 @@ class Trainer:
                 self.collector.env_steps + 1 if resumed else None,
             )
             self._write_status("running")
-            with self._stop, _Bar(self.progress, self.cfg.total_steps, self.step) as bar:
+            budget = self.budget
+            with self._stop, _Bar(self.progress, budget.total, self.clock) as bar:
                 state = self._train(stop_at, bar)
             self._finish(state)
         except KeyboardInterrupt:  # a second Ctrl-C: keep what we have
@@ -649,9 +580,7 @@ class Trainer:
             for writer in (self.writer, self.env_steps_writer):
                 if writer is not None:
                     writer.close()
-            if self._pool is not None:
-                self._pool.shutdown()
-                self._pool = None
+            self.family.close()
             self._lock.release()
         return rundir.read_status(self.out)
 
@@ -663,44 +592,35 @@ class Trainer:
         if self.step == 0 and self.evals == 0:
             self.evaluate()
         last_log = (time.perf_counter(), self.collector.env_steps, self.step)
-        while self.step < cfg.total_steps:
+        budget = self.budget
+        while self.clock < budget.total:
             if stop.requested or (stop_at is not None and self.step >= stop_at):
                 return "interrupted"
-            eps = epsilon_at(cfg, self.collector.env_steps)
-            done = self.collector.collect(cfg.rollout_steps, eps)
-            if done:
-                t0 = time.perf_counter()
-                self._join_prefetch()  # the sampler must not read while we add
-                for episodes in done:
-                    self.buffer.add(episodes)
-                self.timers.store += time.perf_counter() - t0
-            if len(self.buffer) < max(cfg.learning_starts, 1):
-                bar.update(
-                    self.step,
-                    "filling the replay buffer "
-                    f"({len(self.buffer)}/{cfg.learning_starts} episodes)",
-                )
+            before = self.clock
+            stats = self.family.train_step()
+            if stats is None:  # no training step yet (the Q family fills its buffer)
+                bar.update(self.clock, self.family.waiting_text())
                 continue
-            t0 = time.perf_counter()
-            batch = self._next_batch()
-            t1, c1 = time.perf_counter(), time.thread_time()
-            self.last_stats = self.learner.update(batch)
-            t2 = time.perf_counter()
-            self.timers.update_cpu += time.thread_time() - c1
-            self.timers.sample += t1 - t0
-            self.timers.update += t2 - t1
+            self.last_stats = stats
             self.step += 1
             self._check_finite(self.last_stats)
+            now = self.clock
+
+            def passed(every: int, now: int = now, before: int = before) -> bool:
+                # The clock passed a multiple of ``every`` in this training step (a Q step
+                # advances it by one: ``step % every == 0``).
+                return now // every > before // every
+
             if self.step % cfg.log_every == 0:
-                last_log = self._log(eps, last_log)
-            if self.step % cfg.eval_every == 0:
+                last_log = self._log(last_log)
+            if passed(budget.eval_every):
                 self.evaluate()
                 if not self.pending:  # a batch of evaluations was just written
                     self._write_status("running")
-            if self.step % cfg.checkpoint_every == 0 and self.step < cfg.total_steps:
+            if passed(budget.checkpoint_every) and now < budget.total:
                 self.save_checkpoint()
                 self._write_status("running")
-            bar.update(self.step, self._bar_text(eps))
+            bar.update(now, self._bar_text())
         return "finished"
 
     def _finish(self, state: str) -> None:
@@ -768,7 +688,16 @@ class Trainer:
             error = TrainingFailed(f"{reason}{note}") if error is not exc else exc
         return error
 
-    def _log(self, eps: float, last: tuple[float, int, int]) -> tuple[float, int, int]:
+    @property
+    def budget(self) -> Budget:
+        return self.family.budget()
+
+    @property
+    def clock(self) -> int:
+        """The run's progress in its budget's unit (training steps or env steps)."""
+        return self.family.clock(self.step)
+
+    def _log(self, last: tuple[float, int, int]) -> tuple[float, int, int]:
         now, env_steps = time.perf_counter(), self.collector.env_steps
         if self.writer is None:
             return now, env_steps, self.step
@@ -782,7 +711,6 @@ class Trainer:
                 else "train"
             )
             w.add_scalar(f"{group}/{k}", v, s)
-        w.add_scalar("train/epsilon", eps, s)
         dt = max(now - last[0], 1e-9)
         w.add_scalar("throughput/env_steps_per_s", (env_steps - last[1]) / dt, s)
         w.add_scalar("throughput/training_steps_per_s", (s - last[2]) / dt, s)
@@ -790,13 +718,12 @@ class Trainer:
         w.add_scalar(
             "throughput/sim_fraction", (self.collector.sim_time + self.timers.eval_sim) / wall, s
         )
-        w.add_scalar("replay/episodes", len(self.buffer), s)
-        w.add_scalar("replay/bytes_per_episode", self.buffer.nbytes / max(len(self.buffer), 1), s)
+        self.family.log(w, s)
         return now, env_steps, s
 
-    def _bar_text(self, eps: float) -> str:
+    def _bar_text(self) -> str:
         e = self.last_eval
-        parts = [f"ε {eps:.2f}"]
+        parts = [self.family.bar_text()]
         for key, label in (
             ("deliveries", "deliveries"),
             ("episode_reward", "reward"),

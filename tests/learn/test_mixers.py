@@ -22,7 +22,11 @@ OBS, STATE = (2, 9, 9), (1, 20, 20)
 
 def algo_training(mixer: str) -> str:
     """An algorithm preset whose mixer is ``mixer`` (a config must name one)."""
-    return next(algo for algo, keys in ALGOS.items() if keys.get("mixer") == mixer)
+    return next(
+        algo
+        for algo, keys in ALGOS.items()
+        if keys.get("mixer") == mixer and keys.get("family", "q") == "q"
+    )
 
 
 def test_algorithms_and_mixers_name_each_other() -> None:

@@ -1,0 +1,13 @@
+# Independent PPO: a shared actor and a shared critic, both of the AGV's own observation;
+# each AGV's advantage comes from its own reward (docs/learners.md, "PPO learners").
+family: ppo
+mixer: none
+central_critic: false
+w_global: 0.0
+w_local: 1.0
+rnn: false
+num_envs: 64
+rollout_steps: 64
+lr: 0.0005
+grad_clip: 0.5
+log_every: 1

@@ -1,0 +1,13 @@
+# MAPPO with the paper's local term: each AGV's advantage is the team advantage of the
+# centralised critic plus w_local times the advantage of its own reward (docs/learners.md).
+family: ppo
+mixer: none
+central_critic: true
+w_global: 1.0
+w_local: 1.0
+rnn: false
+num_envs: 64
+rollout_steps: 64
+lr: 0.0005
+grad_clip: 0.5
+log_every: 1
