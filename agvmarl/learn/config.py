@@ -128,7 +128,7 @@ class TrainConfig:
     entropy_coef: float = opt(0.01, "ppo: weight of the entropy bonus")
     value_coef: float = opt(0.5, "ppo: weight of the value loss")
     value_norm: bool = opt(True, "ppo: the critic predicts returns normalised by running stats")
-    critic_hidden: int = opt(128, "ppo: width of the critic's MLP")
+    critic_hidden: int = opt(64, "ppo: width of the critic's MLP")
 
     def validate(self) -> None:
         positive = (

@@ -6,6 +6,9 @@ central_critic: false
 w_global: 0.0
 w_local: 1.0
 rnn: false
+# MLP encoders (no convolutions): on a 2x9x9 observation ~2.5x cheaper per update.
+obs_channels: []
+state_channels: []
 num_envs: 64
 rollout_steps: 64
 lr: 0.0005
