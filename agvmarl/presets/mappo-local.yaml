@@ -14,3 +14,5 @@ rollout_steps: 64
 lr: 0.0005
 grad_clip: 0.5
 log_every: 1
+# Evaluations are rare (every eval_every_env_steps): write each at once.
+eval_batch: 1

@@ -1,0 +1,91 @@
+"""Decision time per step of the learned controllers next to WHCA*'s and PIBT's (issue 14,
+item 5), in one process on one core.
+
+    taskset -c 1 python benchmarks/bench_decision_time.py [--layout large] [--steps 300]
+                                                         [--run NAME=RUN_DIR ...]
+
+Each controller plays one episode of ``--steps`` steps in one warehouse (``num_envs=1``,
+seed 0); the time of each ``policy.act`` call is one decision (a learned controller: every
+AGV's observation, one batched forward pass of the shared network, the sequential masking
+of ``choose``; a planner: its whole plan for the step). The first 5 steps are warm-up.
+Learned controllers without ``--run`` are untrained networks of the presets' shapes (the
+weights do not change the time): ``ppo`` is the PPO presets' actor (MLP encoder 64,
+feed-forward 64, head 64), ``q`` the Q-learners' (CNN 16, MLP 64, GRU 64, head 64). One
+torch thread. Prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from agvmarl.learn.config import resolve_config  # noqa: E402
+from agvmarl.learn.learner import build_agent  # noqa: E402
+from agvmarl.learn.policy import LearnedPolicy, load_learned_policy  # noqa: E402
+from agvmarl.planners import make_planner  # noqa: E402
+from agvmarl.sim.core import WarehouseBatch  # noqa: E402
+from agvmarl.sim.episodes import Policy  # noqa: E402
+
+
+def decision_ms(policy: Policy, layout: str, steps: int) -> list[float]:
+    """Milliseconds of each ``act`` after 5 warm-up steps, one episode from seed 0."""
+    env = WarehouseBatch(layout, num_envs=1)
+    env.reset(seed=0)
+    policy.reset(env)
+    times = []
+    for k in range(steps + 5):
+        start = time.perf_counter()
+        actions, order = policy.act(env)
+        elapsed = time.perf_counter() - start
+        env.step(actions, order=order)
+        if k >= 5:
+            times.append(1000 * elapsed)
+    return times
+
+
+def untrained(algo: str, layout: str) -> LearnedPolicy:
+    cfg = resolve_config(algo)
+    env = WarehouseBatch(layout, num_envs=1)
+    torch.manual_seed(0)
+    agent = build_agent(cfg, tuple(env.obs_shape), env.n_agents, env.n_actions)
+    return LearnedPolicy(agent, name=algo)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--layout", default="large")
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--run", action="append", default=[], metavar="NAME=RUN_DIR")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    controllers: dict[str, Policy] = {
+        "learned, PPO actor (mappo preset, untrained)": untrained("mappo", args.layout),
+        "learned, Q agent network (qmix-local preset, untrained)": untrained(
+            "qmix-local", args.layout
+        ),
+    }
+    for text in args.run:
+        name, _, path = text.partition("=")
+        controllers[f"learned, {name}"] = load_learned_policy(path)
+    controllers["WHCA*"] = make_planner("whca")
+    controllers["PIBT"] = make_planner("pibt")
+    n_agents = WarehouseBatch(args.layout, num_envs=1).n_agents
+    print(f"layout {args.layout} ({n_agents} AGVs), {args.steps} steps after 5 warm-up, 1 thread")
+    print()
+    print("| controller | ms per decision (mean) | median | 95th percentile |")
+    print("|---|---:|---:|---:|")
+    for name, policy in controllers.items():
+        t = decision_ms(policy, args.layout, args.steps)
+        p95 = float(np.percentile(t, 95))
+        print(f"| {name} | {statistics.mean(t):.3f} | {statistics.median(t):.3f} | {p95:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
