@@ -215,6 +215,8 @@ def config_help() -> str:
 RESUME_MAY_CHANGE = frozenset(
     {
         "total_steps",
+        "total_env_steps",
+        "checkpoint_every_env_steps",
         "device",
         "threads",
         "log_every",

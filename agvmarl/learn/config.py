@@ -174,11 +174,10 @@ class TrainConfig:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         # Imported here, not at the top: the registry holds torch modules, and this module is
         # imported where torch is not wanted (``agvmarl --help`` builds every parser).
-        from agvmarl.learn.families import FAMILIES
         from agvmarl.learn.mixers import MIXERS, no_mixer
 
-        if self.family not in FAMILIES:
-            raise ConfigError(f"family must be one of {', '.join(FAMILIES)}; got {self.family!r}")
+        # The family is the algorithm preset's (agvmarl.learn.families.FAMILIES, which imports
+        # this module, checks the presets' names).
         self._check_algo_names_the_family()
         if self.mixer not in MIXERS:
             raise ConfigError(f"mixer must be one of {', '.join(MIXERS)}; got {self.mixer!r}")

@@ -8,8 +8,12 @@ checkpoints, signals). A family is added as a class with the members of
 
 from __future__ import annotations
 
+from typing import Any
+
 from agvmarl.learn.offpolicy import QFamily
 from agvmarl.learn.ppo import PPOFamily
 
-# family name (the ``family`` config key) -> its class; config validation reads it.
-FAMILIES: dict[str, type] = {"q": QFamily, "ppo": PPOFamily}
+# family name (the ``family`` config key) -> its class (the members of
+# agvmarl.learn.trainer.Family; Any: a Protocol cannot type a class's static members);
+# config validation reads it.
+FAMILIES: dict[str, Any] = {"q": QFamily, "ppo": PPOFamily}

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
@@ -21,11 +21,9 @@ import torch
 from agvmarl.learn.buffer import Chunks, EpisodeBuffer, chunk_bytes, episode_step_bytes
 from agvmarl.learn.config import TrainConfig
 from agvmarl.learn.envs import BatchedEnv, EnvSpec
+from agvmarl.learn.family import Budget, Timers
 from agvmarl.learn.learner import Learner, build_agent, build_mixer
 from agvmarl.learn.rollout import Collector
-
-if TYPE_CHECKING:
-    from agvmarl.learn.trainer import Budget, Timers
 
 
 def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
@@ -141,8 +139,6 @@ class QFamily:
         return self.cfg.chunk_len or episode_steps(self.env)
 
     def budget(self) -> Budget:
-        from agvmarl.learn.trainer import Budget
-
         c = self.cfg
         return Budget(c.total_steps, c.eval_every, c.checkpoint_every, "training steps")
 
@@ -176,10 +172,7 @@ class QFamily:
         return stats
 
     def waiting_text(self) -> str:
-        return (
-            "filling the replay buffer "
-            f"({len(self.buffer)}/{self.cfg.learning_starts} episodes)"
-        )
+        return f"filling the replay buffer ({len(self.buffer)}/{self.cfg.learning_starts} episodes)"
 
     def bar_text(self) -> str:
         return f"ε {self.epsilon:.2f}"

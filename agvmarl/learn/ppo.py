@@ -19,19 +19,17 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 
 from agvmarl.learn.config import TrainConfig
 from agvmarl.learn.envs import BatchedEnv, EnvSpec
+from agvmarl.learn.family import Budget, Timers
 from agvmarl.learn.learner import build_agent
 from agvmarl.learn.networks import AgentNetwork, CriticNetwork
 from agvmarl.rundir import train_seeds
-
-if TYPE_CHECKING:
-    from agvmarl.learn.trainer import Budget, Timers
 
 TEAM, LOCAL = 0, 1  # the critic's heads: the team return, the AGV's own return
 
@@ -270,9 +268,7 @@ class PPOCollector:
             if not self.active.any():
                 self._start()
                 obs, state = self._observe()
-        return Rollout(
-            **out, h0=h0, next_obs=obs, next_state=state, boots=boots
-        )
+        return Rollout(**out, h0=h0, next_obs=obs, next_state=state, boots=boots)
 
     def state_dict(self) -> dict[str, Any]:
         """Everything to continue exactly (between iterations: no rollout in progress); the
@@ -569,8 +565,6 @@ class PPOFamily:
         return self.learner.optimizer
 
     def budget(self) -> Budget:
-        from agvmarl.learn.trainer import Budget
-
         c = self.cfg
         return Budget(
             c.total_env_steps, c.eval_every_env_steps, c.checkpoint_every_env_steps, "env steps"

@@ -44,9 +44,8 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import torch
 
@@ -55,8 +54,9 @@ from agvmarl.config import from_mapping, to_mapping
 from agvmarl.errors import AgvmarlError, CheckpointError, ConfigError
 from agvmarl.learn import checkpoint as ckpt
 from agvmarl.learn.config import TrainConfig
-from agvmarl.learn.envs import BatchedEnv, EnvSpec
-from agvmarl.learn.offpolicy import epsilon_at, episode_steps, memory_estimate
+from agvmarl.learn.envs import EnvSpec
+from agvmarl.learn.family import Budget, Family, Timers
+from agvmarl.learn.offpolicy import episode_steps, epsilon_at, memory_estimate
 from agvmarl.learn.policy import EVAL_MAX_STEPS, LearnedPolicy
 from agvmarl.limits import check_memory
 from agvmarl.provenance import software_versions
@@ -73,62 +73,16 @@ def _warn(text: str) -> None:
     print(f"agvmarl: warning: {text}", file=sys.stderr, flush=True)
 
 
-__all__ = ["Budget", "Trainer", "TrainingFailed", "epsilon_at", "episode_steps", "memory_estimate"]
-
-
-@dataclass(frozen=True)
-class Budget:
-    """A family's budget and cadences, in its own ``unit`` (its :meth:`Family.clock`)."""
-
-    total: int
-    eval_every: int
-    checkpoint_every: int
-    unit: str  # "training steps" or "env steps"
-
-
-class Family(Protocol):
-    """What :class:`Trainer` needs of a learner family (``agvmarl.learn.families``)."""
-
-    memory_advice: str
-    collector: Any  # env_steps, sim_time, sim_cpu, act_time; state_dict for last.pt
-
-    @property
-    def agent(self) -> torch.nn.Module: ...
-    @property
-    def optimizer(self) -> torch.optim.Optimizer: ...
-    @staticmethod
-    def memory_estimate(cfg: TrainConfig, spec: EnvSpec, env: BatchedEnv) -> dict[str, int]: ...
-    def budget(self) -> Budget: ...
-    def clock(self, step: int) -> int: ...
-    def train_step(self) -> dict[str, float] | None: ...
-    def waiting_text(self) -> str: ...
-    def bar_text(self) -> str: ...
-    def close(self) -> None: ...
-    def status(self) -> dict[str, Any]: ...
-    def log(self, writer: Any, step: int) -> None: ...
-    def modules(self) -> dict[str, torch.nn.Module | None]: ...
-    def model_state(self) -> dict[str, Any]: ...
-    def before_checkpoint(self) -> None: ...
-    def state_dict(self) -> dict[str, Any]: ...
-    def load_state_dict(self, d: dict[str, Any]) -> bool: ...
-
-
-@dataclass
-class Timers:
-    """Seconds spent per part of the run (sim = inside the environment)."""
-
-    sim: float = 0.0
-    act: float = 0.0
-    sample: float = 0.0
-    update: float = 0.0
-    eval: float = 0.0
-    eval_sim: float = 0.0
-    eval_sim_cpu: float = 0.0
-    eval_cpu: float = 0.0
-    update_cpu: float = 0.0  # CPU seconds of the main thread (= wall on an idle machine)
-    main_cpu: float = 0.0
-    store: float = 0.0
-    checkpoint: float = 0.0
+__all__ = [
+    "Budget",
+    "Family",
+    "Timers",
+    "Trainer",
+    "TrainingFailed",
+    "epsilon_at",
+    "episode_steps",
+    "memory_estimate",
+]
 
 
 class StopRequest:
@@ -256,6 +210,10 @@ class Trainer:
         }
         from agvmarl.learn.families import FAMILIES
 
+        if cfg.family not in FAMILIES:  # a preset naming a family that does not exist
+            raise ConfigError(
+                f"algo {cfg.algo}: family must be one of {', '.join(FAMILIES)}; got {cfg.family!r}"
+            )
         family_cls = FAMILIES[cfg.family]
         # Before the networks, the buffer and the evaluation batches are allocated.
         check_memory(

@@ -63,7 +63,11 @@ def metric_rows(path: Path) -> list[dict[str, str]]:
 
 
 def test_the_ppo_presets_are_registered() -> None:
+    from agvmarl.learn.families import FAMILIES
+
     assert set(PPO_ALGOS) == {"ippo", "mappo", "mappo-local"}
+    for keys in ALGOS.values():
+        assert keys.get("family", "q") in FAMILIES
     assert not resolve_config("ippo").central_critic
     assert resolve_config("mappo").central_critic
     assert resolve_config("mappo-local").w_local > 0
@@ -152,8 +156,7 @@ def test_gae_matches_a_literal_reference() -> None:
     v_next = np.append(v[1:], v_next[-1])
     plain = gae(r, v, v_next, np.zeros(T, bool), np.zeros(T, bool), 0.9, 1.0)
     ret = [
-        sum(0.9**k * r[t + k] for k in range(T - t)) + 0.9 ** (T - t) * v_next[-1]
-        for t in range(T)
+        sum(0.9**k * r[t + k] for k in range(T - t)) + 0.9 ** (T - t) * v_next[-1] for t in range(T)
     ]
     np.testing.assert_allclose(plain, np.array(ret) - v, rtol=1e-5, atol=1e-5)
 
@@ -203,7 +206,9 @@ def test_the_stored_log_prob_is_of_the_executed_action_under_the_sequential_mask
     with torch.no_grad():  # sharp logits: the sampled actions are often blocked ones
         for p in learner.agent.head.parameters():
             p.mul_(30.0)
-    collector = PPOCollector(env, learner.agent, torch.device("cpu"), 0, np.random.default_rng(0), True)
+    collector = PPOCollector(
+        env, learner.agent, torch.device("cpu"), 0, np.random.default_rng(0), True
+    )
     r = collector.collect(30)
     # The executed action is valid under the mask in effect, and never overridden.
     assert np.take_along_axis(r.mask, r.action[..., None], -1).all()
