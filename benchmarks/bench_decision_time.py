@@ -4,8 +4,8 @@ item 5), in one process on one core.
     taskset -c 1 python benchmarks/bench_decision_time.py [--layout large] [--steps 300]
                                                          [--run NAME=RUN_DIR ...]
 
-Each controller plays one episode of ``--steps`` steps in one warehouse (``num_envs=1``,
-seed 0); the time of each ``policy.act`` call is one decision (a learned controller: every
+Each controller plays ``--steps`` steps in one warehouse (``num_envs=1``, from seed 0;
+an episode that ends is followed by a fresh one); the time of each ``policy.act`` call is one decision (a learned controller: every
 AGV's observation, one batched forward pass of the shared network, the sequential masking
 of ``choose``; a planner: its whole plan for the step). The first 5 steps are warm-up.
 Learned controllers without ``--run`` are untrained networks of the presets' shapes (the
@@ -44,7 +44,10 @@ def decision_ms(policy: Policy, layout: str, steps: int) -> list[float]:
         start = time.perf_counter()
         actions, order = policy.act(env)
         elapsed = time.perf_counter() - start
-        env.step(actions, order=order)
+        result = env.step(actions, order=order)
+        if result.truncated.all():  # the episode's end: the next decision starts another
+            env.reset(seed=k)
+            policy.reset(env)
         if k >= 5:
             times.append(1000 * elapsed)
     return times
