@@ -53,7 +53,8 @@ def rows(results: Path) -> list[dict[str, object]]:
                 "env_steps_per_s": s["env_steps_per_s"],
                 "sim_wall": f"{100 * s['sim_fraction']:.1f} %",
                 "sim_cpu": f"{100 * main.get('sim_fraction', float('nan')):.1f} %",
-                "replay_kb": round(s["replay_bytes_per_episode"] / 1000),
+                # On-policy (PPO) runs keep no replay buffer.
+                "replay_kb": round(s.get("replay_bytes_per_episode", 0) / 1000),
                 "deliveries": s.get("last_eval", {}).get("deliveries"),
             }
         )

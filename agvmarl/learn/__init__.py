@@ -1,4 +1,5 @@
-"""Learners (torch): IQL, VDN, QMIX and the paper's QMIX + local loss (SPEC §8).
+"""Learners (torch): IQL, VDN, QMIX and the paper's QMIX + local loss (SPEC §8); IPPO,
+MAPPO and MAPPO + local advantage (the PPO family, ``ppo``).
 
 Modules: ``config`` (TrainConfig, presets), ``networks`` (agent network), ``mixers``
 (QMIX, VDN), ``buffer`` (episode replay), ``envs`` (the batched API, PettingZoo adapter),

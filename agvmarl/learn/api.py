@@ -125,7 +125,8 @@ def train(
         env_fn: a layout name or file (our warehouse) or a PettingZoo ParallelEnv factory
             (default: the config's ``layout``, else ``small``).
         algo: an algorithm preset (``iql``, ``vdn``, ``vdn-local``, ``qmix``,
-            ``qmix-local``; default: the config's ``algo``, else ``qmix-local``).
+            ``qmix-local``, ``ippo``, ``mappo``, ``mappo-local``: ``learn.config.ALGOS``;
+            default: the config's ``algo``, else ``qmix-local``).
         config: the keys of ``--set`` (nested or dotted), optionally ``preset``; or a
             :class:`TrainConfig` (checked like any other). A key ``algo`` or ``layout`` that
             disagrees with the argument of that name is refused.
