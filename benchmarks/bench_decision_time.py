@@ -8,6 +8,8 @@ Each controller plays ``--steps`` steps in one warehouse (``num_envs=1``, from s
 an episode that ends is followed by a fresh one); the time of each ``policy.act`` call is one decision (a learned controller: every
 AGV's observation, one batched forward pass of the shared network, the sequential masking
 of ``choose``; a planner: its whole plan for the step). The first 5 steps are warm-up.
+CPU milliseconds (this process's, ``time.process_time``) are the figure to read on a
+shared machine: wall times there include waiting for a core.
 Learned controllers without ``--run`` are untrained networks of the presets' shapes (the
 weights do not change the time): ``ppo`` is the PPO presets' actor (MLP encoder 64,
 feed-forward 64, head 64), ``q`` the Q-learners' (CNN 16, MLP 64, GRU 64, head 64). One
@@ -34,23 +36,27 @@ from agvmarl.sim.core import WarehouseBatch  # noqa: E402
 from agvmarl.sim.episodes import Policy  # noqa: E402
 
 
-def decision_ms(policy: Policy, layout: str, steps: int) -> list[float]:
-    """Milliseconds of each ``act`` after 5 warm-up steps, one episode from seed 0."""
+def decision_ms(policy: Policy, layout: str, steps: int) -> tuple[list[float], float]:
+    """Wall milliseconds of each ``act`` after 5 warm-up steps, and the mean CPU
+    milliseconds of this process per ``act`` (immune to other processes' load)."""
     env = WarehouseBatch(layout, num_envs=1)
     env.reset(seed=0)
     policy.reset(env)
     times = []
+    cpu = 0.0
     for k in range(steps + 5):
-        start = time.perf_counter()
+        start, c0 = time.perf_counter(), time.process_time()
         actions, order = policy.act(env)
         elapsed = time.perf_counter() - start
+        if k >= 5:
+            cpu += time.process_time() - c0
         result = env.step(actions, order=order)
         if result.truncated.all():  # the episode's end: the next decision starts another
             env.reset(seed=k)
             policy.reset(env)
         if k >= 5:
             times.append(1000 * elapsed)
-    return times
+    return times, 1000 * cpu / steps
 
 
 def untrained(algo: str, layout: str) -> LearnedPolicy:
@@ -82,12 +88,15 @@ def main() -> None:
     n_agents = WarehouseBatch(args.layout, num_envs=1).n_agents
     print(f"layout {args.layout} ({n_agents} AGVs), {args.steps} steps after 5 warm-up, 1 thread")
     print()
-    print("| controller | ms per decision (mean) | median | 95th percentile |")
-    print("|---|---:|---:|---:|")
+    print("| controller | CPU ms per decision (mean) | wall ms: median | mean | 95th percentile |")
+    print("|---|---:|---:|---:|---:|")
     for name, policy in controllers.items():
-        t = decision_ms(policy, args.layout, args.steps)
+        t, cpu = decision_ms(policy, args.layout, args.steps)
         p95 = float(np.percentile(t, 95))
-        print(f"| {name} | {statistics.mean(t):.3f} | {statistics.median(t):.3f} | {p95:.3f} |")
+        print(
+            f"| {name} | {cpu:.3f} | {statistics.median(t):.3f} | {statistics.mean(t):.3f} "
+            f"| {p95:.3f} |"
+        )
 
 
 if __name__ == "__main__":
