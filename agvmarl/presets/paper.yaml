@@ -5,3 +5,6 @@
 total_steps: 4000
 epsilon_anneal_steps: 50000
 checkpoint_every: 500
+# The PPO learners' budget (environment steps), evaluated every 100,000: about 25-40 min
+# per run on one core (~3,300 env steps per CPU second on `small`, BENCHMARKS.md).
+total_env_steps: 5000000
