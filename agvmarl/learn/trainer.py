@@ -628,7 +628,8 @@ class Trainer:
             reason = str(exc)
         elif isinstance(exc, ValueError) and "NaN" in str(exc):
             # The environment refuses NaN Q-values (env.choose): networks that overflow.
-            error = self._diverged("the Q-values became NaN")
+            outputs = "Q-values" if self.cfg.family == "q" else "policy logits"
+            error = self._diverged(f"the {outputs} became NaN")
             reason = str(error)
         elif isinstance(exc, (OSError, ckpt.CheckpointWriteError)):
             if isinstance(exc, OSError):
