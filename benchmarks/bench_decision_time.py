@@ -8,8 +8,8 @@ Each controller plays ``--steps`` steps in one warehouse (``num_envs=1``, from s
 an episode that ends is followed by a fresh one); each ``policy.act`` call is one decision
 (a learned controller: every AGV's observation, one batched forward pass of the shared
 network, the sequential masking of ``choose``; a planner: its whole plan for the step).
-The first 5 steps are warm-up. CPU milliseconds (this process's, ``time.process_time``) are the figure to read on a
-shared machine: wall times there include waiting for a core.
+The first 5 steps are warm-up. CPU milliseconds (this process's, ``time.process_time``)
+are the figure to read on a shared machine: wall times there include waiting for a core.
 Learned controllers without ``--run`` are untrained networks of the presets' shapes (the
 weights do not change the time): ``ppo`` is the PPO presets' actor (MLP encoder 64,
 feed-forward 64, head 64), ``q`` the Q-learners' (CNN 16, MLP 64, GRU 64, head 64). One
