@@ -1,0 +1,18 @@
+# MAPPO: the same actor; a centralised critic of the AGV's observation and the global
+# state, trained on the team reward (docs/learners.md, "PPO learners").
+family: ppo
+mixer: none
+central_critic: true
+w_global: 1.0
+w_local: 0.0
+rnn: false
+# MLP encoders (no convolutions): on a 2x9x9 observation ~2.5x cheaper per update.
+obs_channels: []
+state_channels: []
+num_envs: 64
+rollout_steps: 64
+lr: 0.0005
+grad_clip: 0.5
+log_every: 1
+# Evaluations are rare (every eval_every_env_steps): write each at once.
+eval_batch: 1
