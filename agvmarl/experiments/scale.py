@@ -43,7 +43,7 @@ import numpy as np
 from agvmarl import rundir
 from agvmarl.config import to_mapping
 from agvmarl.errors import AgvmarlError, ConfigError
-from agvmarl.experiments.runs import Run, algo_order, layout_name
+from agvmarl.experiments.runs import Run, algo_order, layout_name, warehouse_config
 from agvmarl.experiments.stats import summarize
 from agvmarl.experiments.sweep import RunSpec, SweepReport, run_sweep
 from agvmarl.experiments.tables import Section, Table, Value
@@ -166,17 +166,35 @@ def write_layouts(fleets: Sequence[int], folder: str | Path) -> dict[int, str]:
             )
         if not path.is_file():
             path.write_text(text + "\n")
-        paths[agvs] = str(path.resolve())
+        paths[agvs] = portable(path)
     return paths
 
 
 # ------------------------------------------------------------------------------ controllers
+def portable(path: str | Path) -> str:
+    """``path`` relative to the working directory where it lies below it (a study kept in a
+    repository names its layouts and controllers wherever the repository is), else
+    absolute."""
+    full = Path(path).resolve()
+    try:
+        return str(full.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(full)
+
+
+def controller_name(run: Run) -> str:
+    """A trained run's controller: its algorithm, ``ALGO+OBSERVATION`` where it saw another
+    observation than SPEC §5's (runs of one algorithm that see differently stay apart)."""
+    observation = warehouse_config(run.config).observation
+    return run.algo if observation == WarehouseConfig().observation else f"{run.algo}+{observation}"
+
+
 def controller_dirname(source: str, run: Run | None) -> str:
-    """A cell's folder name: ``planner-NAME``, or ``ALGO-LAYOUT-seedK`` for a trained run
-    (so runs of one algorithm trained on different layouts stay apart)."""
+    """A cell's folder name: ``planner-NAME``, or ``CONTROLLER-LAYOUT-seedK`` for a trained
+    run (so runs of one algorithm trained on different layouts stay apart)."""
     if run is None:
         return source.replace(":", "-")
-    return f"{run.algo}-{run.layout}-seed{run.seed}"
+    return f"{controller_name(run)}-{run.layout}-seed{run.seed}"
 
 
 def learner_sources(paths: Sequence[str | Path]) -> list[Run]:
@@ -247,7 +265,7 @@ def build_cells(
     caps = dict(caps or {})
     sources: list[tuple[str, str, Run | None, str]] = [
         (f"planner:{p}", p, None, "") for p in planners
-    ] + [(str(r.path.resolve()), r.algo, r, r.layout) for r in runs]
+    ] + [(portable(r.path), controller_name(r), r, r.layout) for r in runs]
     known = {name for _, name, _, _ in sources}
     for name, agvs in caps:
         if name not in known:
@@ -261,7 +279,7 @@ def build_cells(
                 run_dir = root / f"fleet{agvs}" / controller_dirname(source, run) / f"seed{k}"
                 cells.append(
                     CellSpec(
-                        algo=source if run is None else run.algo,
+                        algo=source if run is None else name,
                         layout=layouts[agvs],
                         seed=k,
                         run_dir=str(run_dir),

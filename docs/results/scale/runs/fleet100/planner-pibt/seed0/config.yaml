@@ -2,7 +2,7 @@ study: scale
 controller: planner:pibt
 source: planner:pibt
 trained_on: ''
-layout: /work/wt-scale/docs/results/scale/layouts/fleet100.txt
+layout: docs/results/scale/layouts/fleet100.txt
 agvs: 100
 generator:
   block_rows: 13

@@ -1,8 +1,8 @@
 study: scale
 controller: qmix-local
-source: /tmp/scale-train/paper1500/runs/large/qmix-local/seed0
+source: docs/controllers/large-qmix-local-seed0
 trained_on: large
-layout: /work/wt-scale/docs/results/scale/layouts/fleet100.txt
+layout: docs/results/scale/layouts/fleet100.txt
 agvs: 100
 generator:
   block_rows: 13

@@ -1,8 +1,8 @@
 study: scale
 controller: iql
-source: /tmp/scale-train/paper1500/runs/small/iql/seed0
+source: docs/controllers/small-iql-seed0
 trained_on: small
-layout: /work/wt-scale/docs/results/scale/layouts/fleet20.txt
+layout: docs/results/scale/layouts/fleet20.txt
 agvs: 20
 generator:
   block_rows: 5

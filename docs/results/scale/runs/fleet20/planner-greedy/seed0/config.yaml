@@ -2,7 +2,7 @@ study: scale
 controller: planner:greedy
 source: planner:greedy
 trained_on: ''
-layout: /work/wt-scale/docs/results/scale/layouts/fleet20.txt
+layout: docs/results/scale/layouts/fleet20.txt
 agvs: 20
 generator:
   block_rows: 5

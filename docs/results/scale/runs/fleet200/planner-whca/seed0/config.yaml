@@ -2,7 +2,7 @@ study: scale
 controller: planner:whca
 source: planner:whca
 trained_on: ''
-layout: /work/wt-scale/docs/results/scale/layouts/fleet200.txt
+layout: docs/results/scale/layouts/fleet200.txt
 agvs: 200
 generator:
   block_rows: 18

@@ -2,7 +2,7 @@ study: scale
 controller: planner:greedy
 source: planner:greedy
 trained_on: ''
-layout: /work/wt-scale/docs/results/scale/layouts/fleet50.txt
+layout: docs/results/scale/layouts/fleet50.txt
 agvs: 50
 generator:
   block_rows: 9

@@ -2,7 +2,7 @@ study: scale
 controller: planner:whca
 source: planner:whca
 trained_on: ''
-layout: /work/wt-scale/docs/results/scale/layouts/fleet500.txt
+layout: docs/results/scale/layouts/fleet500.txt
 agvs: 500
 generator:
   block_rows: 31
