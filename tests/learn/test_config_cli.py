@@ -35,12 +35,14 @@ def test_defaults_follow_spec() -> None:
 def test_presets_are_data() -> None:
     algos, runs = preset_names()
     q_family = {"iql", "vdn", "vdn-local", "qmix", "qmix-local"}
-    assert set(algos) == q_family | {"ippo", "mappo", "mappo-local"}
+    assert set(algos) == q_family | {"ippo", "mappo", "mappo-local", "mappo-local-relative"}
     assert {"quick", "paper"} <= set(runs)
     for name in q_family:
         assert set(algo_preset(name)) <= {"mixer", "w_global", "w_local"}
     for name in set(algos) - q_family:
         assert algo_preset(name)["family"] == "ppo"
+    relative = resolve_config("mappo-local-relative")
+    assert relative.env == {"observation": "relative"} and relative.w_local == 1.0
     presets_dir = Path(__file__).parents[2] / "agvmarl" / "presets"
     data = yaml.safe_load((presets_dir / "iql.yaml").read_text())
     assert data == {"mixer": "none", "w_global": 0.0, "w_local": 1.0}
