@@ -34,6 +34,8 @@ from agvmarl.rundir import MAX_RUN_SEED
 # num_envs, lr, ...); any other preset file is a run preset.
 ALGO_KEYS = frozenset({"family", "mixer", "w_global", "w_local", "central_critic"})
 ALGO_MARKERS = frozenset({"family", "mixer"})
+# The on-policy families (agvmarl.learn.families.FAMILIES): PPO's keys apply to them.
+PPO_FAMILIES = ("ppo", "bc-ppo")
 
 
 @dataclass(frozen=True)
@@ -57,7 +59,9 @@ class TrainConfig:
     env: dict[str, Any] = opt({}, "warehouse options (WarehouseConfig), --set env.KEY=VALUE")
 
     # --- algorithm (SPEC §8 table)
-    family: str = opt("q", "learner family: q (replay, TD losses) or ppo (on-policy actor-critic)")
+    family: str = opt(
+        "q", "learner family: q (replay, TD losses), ppo (on-policy actor-critic), bc-ppo"
+    )
     mixer: str = opt("qmix", "forms Q_tot from the agents' Q (agvmarl.learn.mixers.MIXERS)")
     w_global: float = opt(
         1.0, "q: weight of the global TD loss of Q_tot; ppo: of the team advantage"
@@ -130,6 +134,15 @@ class TrainConfig:
     value_norm: bool = opt(True, "ppo: the critic predicts returns normalised by running stats")
     critic_hidden: int = opt(64, "ppo: width of the critic's MLP")
 
+    # --- behaviour cloning start (family bc-ppo, agvmarl/learn/bc.py): clone, then PPO
+    bc_demos: str = opt("", "bc-ppo: demos file (agvmarl baseline --demos) cloned before PPO")
+    bc_steps: int = opt(3000, "bc-ppo: gradient steps of cloning before PPO (0: none)")
+    bc_batch: int = opt(256, "bc-ppo: demo steps (each with all AGVs) per cloning step")
+    bc_lr: float = opt(1e-3, "bc-ppo: Adam learning rate of cloning")
+    bc_critic: bool = opt(True, "bc-ppo: cloning also fits the critic to the demos' returns")
+    bc_coef: float = opt(0.0, "bc-ppo: weight of the demo cross-entropy in PPO's loss at first")
+    bc_anneal_env_steps: int = opt(200_000, "bc-ppo: env steps for bc_coef to decay to 0")
+
     def validate(self) -> None:
         positive = (
             "obs_hidden",
@@ -186,8 +199,12 @@ class TrainConfig:
                 f"w_global and w_local must be >= 0 and not both 0; got "
                 f"{self.w_global}, {self.w_local}"
             )
-        if self.family == "ppo":
+        if self.family in PPO_FAMILIES:
             self._validate_ppo()
+        if self.family == "bc-ppo":
+            self._validate_bc()
+        elif self.bc_demos:
+            raise ConfigError(f"bc_demos is for --algo bc-ppo; algo {self.algo} clones nothing")
         elif MIXERS[self.mixer] is no_mixer and self.w_global > 0:
             raise ConfigError(f"mixer={self.mixer} has no Q_tot: set w_global=0 (that is IQL)")
         self._check_algo_names_the_mixer()
@@ -253,6 +270,23 @@ class TrainConfig:
                 f"minibatches ({self.minibatches}) must be <= num_envs ({self.num_envs}): "
                 "each minibatch is a slice of the environments"
             )
+
+    def _validate_bc(self) -> None:
+        if not self.bc_demos:
+            raise ConfigError(
+                "bc-ppo clones demonstrations: --set bc_demos=FILE.npz "
+                "(agvmarl baseline --planner whca --demos FILE.npz)"
+            )
+        if self.rnn:
+            raise ConfigError("bc-ppo clones a feed-forward actor: set rnn=false")
+        for name in ("bc_steps", "bc_coef"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("bc_batch", "bc_anneal_env_steps"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.bc_lr <= 0:
+            raise ConfigError(f"bc_lr must be > 0, got {self.bc_lr}")
 
     def _check_algo_names_the_family(self) -> None:
         """``algo`` labels the run: its family must be the preset's."""

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 from typing import Any
 
+from agvmarl.learn.bc import BCPPOFamily
 from agvmarl.learn.offpolicy import QFamily
 from agvmarl.learn.ppo import PPOFamily
 
 # family name (the ``family`` config key) -> its class (the members of
 # agvmarl.learn.trainer.Family; Any: a Protocol cannot type a class's static members);
 # config validation reads it.
-FAMILIES: dict[str, Any] = {"q": QFamily, "ppo": PPOFamily}
+FAMILIES: dict[str, Any] = {"q": QFamily, "ppo": PPOFamily, "bc-ppo": BCPPOFamily}

@@ -517,12 +517,13 @@ class PPOFamily:
         "lower num_envs, rollout_steps, eval_episodes x eval_batch, the network widths or "
         "raise minibatches"
     )
+    learner_class: type[PPOLearner] = PPOLearner  # a subclass may add loss terms (learn/bc.py)
 
     def __init__(
         self, cfg: TrainConfig, env: BatchedEnv, device: torch.device, timers: Timers
     ) -> None:
         self.cfg, self.env, self.device, self.timers = cfg, env, device, timers
-        self.learner = PPOLearner(
+        self.learner = self.learner_class(
             cfg, tuple(env.obs_shape), tuple(env.state_shape), env.n_agents, env.n_actions, device
         )
         self.collector = PPOCollector(

@@ -548,6 +548,11 @@ class Trainer:
         # The step-0 evaluation is inside: a stop during it still leaves a checkpoint to
         # resume from, like any later one.
         if self.step == 0 and self.evals == 0:
+            # A family's start before its first step (bc-ppo: behaviour cloning), so that
+            # the step-0 evaluation shows where training starts from.
+            start = getattr(self.family, "before_training", None)
+            if start is not None:
+                start()
             self.evaluate()
         last_log = (time.perf_counter(), self.collector.env_steps, self.step)
         budget = self.budget

@@ -1,7 +1,7 @@
 """``agvmarl baseline`` (run a classical planner) and ``agvmarl bound`` (the throughput bound).
 
     agvmarl baseline --planner pibt --layout large --episodes 20 [--seed S] [--json]
-                     [--out RUN_DIR] [--set KEY=VALUE] [--option KEY=VALUE]
+                     [--out RUN_DIR] [--set KEY=VALUE] [--option KEY=VALUE] [--demos FILE]
     agvmarl bound --layout small [--set KEY=VALUE] [--json]
 
 ``--out`` writes a run directory like a learner's (``config.yaml`` with ``planner``,
@@ -28,12 +28,15 @@ from typing import Any
 from agvmarl import rundir
 from agvmarl.cli import add_overrides_argument, seed_type
 from agvmarl.config import MAX_SEED, parse_override, to_mapping
+from agvmarl.demos import save_demos
 from agvmarl.errors import AgvmarlError, ConfigError
+from agvmarl.limits import MAX_EPISODES, check_at_most
 from agvmarl.planners import make_planner, planner_names
 from agvmarl.planners.bound import throughput_bound
+from agvmarl.planners.demos import record_demos
 from agvmarl.provenance import software_versions
 from agvmarl.sim.config import WarehouseConfig, warehouse_config_from_overrides
-from agvmarl.sim.episodes import evaluate
+from agvmarl.sim.episodes import EvalResult, evaluate
 from agvmarl.sim.layout import load_layout
 
 
@@ -70,6 +73,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--force",
         action="store_true",
         help="replace the planner run already in --out (never a learner run)",
+    )
+    p.add_argument(
+        "--demos",
+        metavar="FILE.npz",
+        help="record the episodes as demonstrations for behaviour cloning (agvmarl.demos; "
+        "the bc-ppo learner's bc_demos); --set the run's env options, e.g. observation",
     )
     p.set_defaults(func=run_baseline)
 
@@ -144,8 +153,21 @@ def run_baseline(args: argparse.Namespace) -> int:
     lock = _claim_out(out, _run_config(args, config, options), args.force)
     try:
         start = time.perf_counter()
-        # The planner's gridlock counts join each episode's metrics (JSON, run directory).
-        results = evaluate(planner, layout, args.episodes, first, config).with_policy_metrics()
+        if args.demos:  # the same episodes, recorded as they are played
+            check_at_most(args.episodes, MAX_EPISODES, "--episodes", "the episodes played at once")
+            demos, episodes = record_demos(planner, layout, args.episodes, first, config)
+            demos.meta["planner_options"] = options
+            size = save_demos(args.demos, demos)
+            results = EvalResult(episodes)
+            print(
+                f"demos: {args.demos}, {args.episodes} episodes of {demos.steps} steps, "
+                f"{size / 1e6:.1f} MB",
+                file=sys.stderr,
+            )
+        else:
+            # The planner's gridlock counts join each episode's metrics (JSON, run directory).
+            results = evaluate(planner, layout, args.episodes, first, config)
+            results = results.with_policy_metrics()
         wall = time.perf_counter() - start
         mean = results.mean
         _warn_gridlocks(planner, results.episodes, first)
