@@ -8,7 +8,8 @@ learner) holds E full episodes of T steps of N AGVs with A actions, time second:
     mask        (E, T, N)          uint8    the sequential mask the executed action was
                                             valid under (bit a: action a), see below
     state_mask  (E, T, N)          uint8    the state mask (SPEC §4), bits likewise
-    action      (E, T, N)          uint8    the action executed (an overridden one: STOP)
+    action      (E, T, N)          uint8    the teacher's action (overridden: STOP), the label
+    executed    (E, T, N)          uint8    the action played (= action without noise)
     reward      (E, T, N)          float32  each AGV's reward
     team        (E, T)             float32  the team reward
     terminated  (E, T)             bool     the episode ended by termination at step t
@@ -59,6 +60,7 @@ class Demos:
     mask: np.ndarray
     state_mask: np.ndarray
     action: np.ndarray
+    executed: np.ndarray
     reward: np.ndarray
     team: np.ndarray
     terminated: np.ndarray
@@ -118,6 +120,7 @@ def save_demos(path: str | Path, demos: Demos) -> int:
         "mask": pack_masks(demos.mask),
         "state_mask": pack_masks(demos.state_mask),
         "action": demos.action.astype(np.uint8),
+        "executed": demos.executed.astype(np.uint8),
         "reward": demos.reward.astype(np.float32),
         "team": demos.team.astype(np.float32),
         "terminated": demos.terminated.astype(bool),
@@ -158,6 +161,7 @@ def load_demos(path: str | Path) -> Demos:
         mask=unpack_masks(data["mask"], A),
         state_mask=unpack_masks(data["state_mask"], A),
         action=data["action"].astype(np.int64),
+        executed=data["executed"].astype(np.int64),
         reward=data["reward"],
         team=data["team"],
         terminated=data["terminated"],

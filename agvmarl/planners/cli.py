@@ -80,6 +80,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="record the episodes as demonstrations for behaviour cloning (agvmarl.demos; "
         "the bc-ppo learner's bc_demos); --set the run's env options, e.g. observation",
     )
+    p.add_argument(
+        "--demos-noise",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="with --demos: each AGV plays a random valid action with probability P, the "
+        "label stays the planner's (noise injection; the metrics are then not the planner's)",
+    )
     p.set_defaults(func=run_baseline)
 
     b = sub.add_parser(
@@ -155,7 +163,9 @@ def run_baseline(args: argparse.Namespace) -> int:
         start = time.perf_counter()
         if args.demos:  # the same episodes, recorded as they are played
             check_at_most(args.episodes, MAX_EPISODES, "--episodes", "the episodes played at once")
-            demos, episodes = record_demos(planner, layout, args.episodes, first, config)
+            demos, episodes = record_demos(
+                planner, layout, args.episodes, first, config, noise=args.demos_noise
+            )
             demos.meta["planner_options"] = options
             size = save_demos(args.demos, demos)
             results = EvalResult(episodes)

@@ -7,8 +7,13 @@ At every step, before the planner acts, each AGV's observation (the warehouse's
 ``observation`` option), the global state and the state mask are read; after it acts, the
 sequential mask each AGV's action was checked against under the planner's commit order
 (:func:`agvmarl.sim.masks.sequential_masks` given the joint action). The recorded action
-is the executed one: an action the environment overrode is recorded as STOP (valid under
-every mask), so every recorded action is valid under its recorded mask.
+is the planner's: one the environment overrode is recorded as STOP (valid under every
+mask), so every recorded action is valid under its recorded mask.
+
+``noise`` > 0 (DART-style noise injection, against the states a clone drifts into that a
+planner never visits): each AGV's *executed* action is, with that probability, a uniformly
+random action valid under its state mask instead of the planner's; the label stays the
+planner's action at that state, and ``executed`` holds what was played.
 """
 
 from __future__ import annotations
@@ -16,10 +21,11 @@ from __future__ import annotations
 import numpy as np
 
 from agvmarl.demos import Demos, warehouse_identity
+from agvmarl.errors import ConfigError
 from agvmarl.sim import masks
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.core import N_ACTIONS, WarehouseBatch
-from agvmarl.sim.episodes import Policy
+from agvmarl.sim.episodes import Policy, policy_uniform
 from agvmarl.sim.grid import STOP
 from agvmarl.sim.layout import Layout
 
@@ -52,10 +58,14 @@ def record_demos(
     first_seed: int,
     config: WarehouseConfig | None = None,
     state: bool = True,
+    noise: float = 0.0,
 ) -> tuple[Demos, list[dict[str, float]]]:
     """Play ``episodes`` episodes (seeds ``first_seed`` …) of ``planner`` as one batch and
     record them; returns the demos and each episode's SPEC §7 metrics (plus the planner's
-    own, e.g. ``gridlocks``). ``state``: record the global state too."""
+    own, e.g. ``gridlocks``). ``state``: record the global state too; ``noise``: the
+    probability of a random executed action (module docstring)."""
+    if not 0.0 <= noise < 1.0:
+        raise ConfigError(f"demos noise must be in [0, 1), got {noise}")
     env = WarehouseBatch(layout, num_envs=episodes, config=config or WarehouseConfig())
     env.reset(seed=[first_seed + i for i in range(episodes)])
     planner.reset(env)
@@ -66,6 +76,7 @@ def record_demos(
         "mask": np.empty((E, T, N, A), dtype=bool),
         "state_mask": np.empty((E, T, N, A), dtype=bool),
         "action": np.empty((E, T, N), dtype=np.uint8),
+        "executed": np.empty((E, T, N), dtype=np.uint8),
         "reward": np.empty((E, T, N), dtype=np.float32),
         "team": np.empty((E, T), dtype=np.float32),
         "terminated": np.zeros((E, T), dtype=bool),
@@ -76,12 +87,19 @@ def record_demos(
         out["obs"][:, t] = env.observations()
         if out["state"] is not None:
             out["state"][:, t] = env.state()
-        out["state_mask"][:, t] = env.state_mask()
+        state_mask = out["state_mask"][:, t] = env.state_mask()
         actions, order = planner.act(env)
-        out["mask"][:, t] = masks_under(env, actions, order)
-        result = env.step(actions, order)
-        out["action"][:, t] = np.where(result.overridden, STOP, actions)
-        overridden += int(result.overridden.sum())
+        seq = out["mask"][:, t] = masks_under(env, actions, order)
+        played = actions
+        if noise > 0:
+            u = policy_uniform(env, 0, "demos.noise", (N, A + 1))
+            pick = np.argmax(np.where(state_mask, u[..., :A], -1.0), axis=-1)
+            played = np.where(u[..., A] < noise, pick, actions)
+        result = env.step(played, order)
+        label_ok = np.take_along_axis(seq, np.asarray(actions)[..., None], axis=-1)[..., 0]
+        out["action"][:, t] = np.where(label_ok, actions, STOP)
+        out["executed"][:, t] = np.where(result.overridden, STOP, played)
+        overridden += int((result.overridden & (played == actions)).sum())
         out["reward"][:, t] = result.rewards
         out["team"][:, t] = result.global_reward
         out["terminated"][:, t] = result.terminated
@@ -98,5 +116,6 @@ def record_demos(
         "warehouse": warehouse_identity(env),
         "deliveries": float(np.mean([m["deliveries"] for m in per_episode])),
         "overridden_actions": overridden,
+        "noise": noise,
     }
     return Demos(**out, meta=meta), per_episode

@@ -149,3 +149,15 @@ def test_bc_ppo_needs_its_demos_and_the_run_s_warehouse(demos_file: Path, tmp_pa
     cfg = resolve_config("bc-ppo", overrides=over)
     with pytest.raises(ConfigError, match=r"max_steps=20 \(run: 30\)"):
         Trainer(cfg, env_factory(cfg.layout, cfg.env), tmp_path / "x", progress=False)
+
+
+def test_noise_injection_plays_random_actions_and_keeps_the_planner_s_labels() -> None:
+    plain, _ = record_demos(make_planner("pibt"), "small", 2, 3, WAREHOUSE)
+    assert np.array_equal(plain.executed, plain.action)
+    noisy, _ = record_demos(make_planner("pibt"), "small", 2, 3, WAREHOUSE, noise=0.3)
+    taken = np.take_along_axis(noisy.mask, noisy.action[..., None].astype(np.int64), axis=-1)
+    assert taken.all()
+    differs = (noisy.executed != noisy.action).mean()
+    assert 0.05 < differs < 0.3
+    with pytest.raises(ConfigError, match="noise"):
+        record_demos(make_planner("pibt"), "small", 1, 0, WAREHOUSE, noise=1.0)
