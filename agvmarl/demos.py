@@ -132,7 +132,7 @@ def save_demos(path: str | Path, demos: Demos) -> int:
     if demos.state is not None:
         arrays["state"] = demos.state.astype(np.float16)
     with path.open("wb") as f:
-        np.savez_compressed(f, **arrays)
+        np.savez_compressed(f, allow_pickle=False, **arrays)
     return path.stat().st_size
 
 

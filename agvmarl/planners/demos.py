@@ -70,9 +70,9 @@ def record_demos(
     env.reset(seed=[first_seed + i for i in range(episodes)])
     planner.reset(env)
     E, N, A, T = episodes, env.n_agents, N_ACTIONS, env.config.max_steps
-    out = {
+    states = np.empty((E, T, *env.state_shape), dtype=np.float16) if state else None
+    out: dict[str, np.ndarray] = {
         "obs": np.empty((E, T, N, *env.obs_shape), dtype=np.float16),
-        "state": np.empty((E, T, *env.state_shape), dtype=np.float16) if state else None,
         "mask": np.empty((E, T, N, A), dtype=bool),
         "state_mask": np.empty((E, T, N, A), dtype=bool),
         "action": np.empty((E, T, N), dtype=np.uint8),
@@ -85,8 +85,8 @@ def record_demos(
     overridden = 0
     for t in range(T):
         out["obs"][:, t] = env.observations()
-        if out["state"] is not None:
-            out["state"][:, t] = env.state()
+        if states is not None:
+            states[:, t] = env.state()
         state_mask = out["state_mask"][:, t] = env.state_mask()
         actions, order = planner.act(env)
         seq = out["mask"][:, t] = masks_under(env, actions, order)
@@ -118,4 +118,4 @@ def record_demos(
         "overridden_actions": overridden,
         "noise": noise,
     }
-    return Demos(**out, meta=meta), per_episode
+    return Demos(**out, state=states, meta=meta), per_episode

@@ -111,9 +111,7 @@ def test_cloning_learns_a_tiny_demo_set(demos_file: Path) -> None:
     assert stats["bc_accuracy"] > 0.85 and stats["bc_value_loss"] < 1.0
 
 
-def _all(
-    learner: BCPPOLearner, data: DemoSet
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _all(learner: BCPPOLearner, data: DemoSet) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     obs, _, mask, action, _ = learner.batch(np.arange(len(data.action)))
     return obs, mask, action
 
