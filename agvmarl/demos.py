@@ -147,24 +147,26 @@ def load_demos(path: str | Path) -> Demos:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
         meta = json.loads(str(data.pop("meta")))
-    except (OSError, ValueError, KeyError) as exc:
-        raise ConfigError(f"demos file {path} is not a demos file: {exc}") from exc
-    if meta.get("format") != DEMOS_FORMAT:
-        raise ConfigError(
-            f"demos file {path} has format {meta.get('format')!r}; this version reads "
-            f"{DEMOS_FORMAT}: record it again"
+        if meta.get("format") != DEMOS_FORMAT:
+            raise ConfigError(
+                f"demos file {path} has format {meta.get('format')!r}; this version reads "
+                f"{DEMOS_FORMAT}: record it again"
+            )
+        A = int(meta["n_actions"])
+        return Demos(
+            obs=data["obs"],
+            state=data.get("state"),
+            mask=unpack_masks(data["mask"], A),
+            state_mask=unpack_masks(data["state_mask"], A),
+            action=data["action"].astype(np.int64),
+            executed=data["executed"].astype(np.int64),
+            reward=data["reward"],
+            team=data["team"],
+            terminated=data["terminated"],
+            truncated=data["truncated"],
+            meta=meta,
         )
-    A = int(meta["n_actions"])
-    return Demos(
-        obs=data["obs"],
-        state=data.get("state"),
-        mask=unpack_masks(data["mask"], A),
-        state_mask=unpack_masks(data["state_mask"], A),
-        action=data["action"].astype(np.int64),
-        executed=data["executed"].astype(np.int64),
-        reward=data["reward"],
-        team=data["team"],
-        terminated=data["terminated"],
-        truncated=data["truncated"],
-        meta=meta,
-    )
+    except ConfigError:
+        raise
+    except (OSError, ValueError, KeyError) as exc:
+        raise ConfigError(f"demos file {path} is not a demos file ({exc!r})") from exc
