@@ -35,12 +35,12 @@ def test_defaults_follow_spec() -> None:
 def test_presets_are_data() -> None:
     algos, runs = preset_names()
     q_family = {"iql", "vdn", "vdn-local", "qmix", "qmix-local"}
-    assert set(algos) == q_family | {"ippo", "mappo", "mappo-local"}
+    assert set(algos) == q_family | {"ippo", "mappo", "mappo-local", "bc-ppo"}
     assert {"quick", "paper"} <= set(runs)
     for name in q_family:
         assert set(algo_preset(name)) <= {"mixer", "w_global", "w_local"}
     for name in set(algos) - q_family:
-        assert algo_preset(name)["family"] == "ppo"
+        assert algo_preset(name)["family"] in ("ppo", "bc-ppo")
     presets_dir = Path(__file__).parents[2] / "agvmarl" / "presets"
     data = yaml.safe_load((presets_dir / "iql.yaml").read_text())
     assert data == {"mixer": "none", "w_global": 0.0, "w_local": 1.0}
