@@ -201,12 +201,12 @@ class TrainConfig:
             )
         if self.family in PPO_FAMILIES:
             self._validate_ppo()
+        elif MIXERS[self.mixer] is no_mixer and self.w_global > 0:
+            raise ConfigError(f"mixer={self.mixer} has no Q_tot: set w_global=0 (that is IQL)")
         if self.family == "bc-ppo":
             self._validate_bc()
         elif self.bc_demos:
             raise ConfigError(f"bc_demos is for --algo bc-ppo; algo {self.algo} clones nothing")
-        elif MIXERS[self.mixer] is no_mixer and self.w_global > 0:
-            raise ConfigError(f"mixer={self.mixer} has no Q_tot: set w_global=0 (that is IQL)")
         self._check_algo_names_the_mixer()
         if not 0.0 <= self.gamma <= 1.0:
             raise ConfigError(f"gamma must be in [0, 1], got {self.gamma}")

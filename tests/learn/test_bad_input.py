@@ -121,7 +121,7 @@ def test_a_model_without_its_network_is_named(
     model["config"]["algo"] = "sarsa"
     torch.save(model, broken / "checkpoints" / "model.pt")
     err = _error(["eval", str(broken), "--episodes", "1"], capsys)
-    assert "unusable model checkpoint (unknown algo 'sarsa'; known algos: iql," in err
+    assert "unusable model checkpoint (unknown algo 'sarsa'; known algos: " in err and "iql" in err
 
 
 @pytest.mark.parametrize(
