@@ -65,7 +65,8 @@ def metric_rows(path: Path) -> list[dict[str, str]]:
 def test_the_ppo_presets_are_registered() -> None:
     from agvmarl.learn.families import FAMILIES
 
-    assert set(PPO_ALGOS) == {"ippo", "mappo", "mappo-local"}
+    assert set(PPO_ALGOS) == {"ippo", "mappo", "mappo-local", "mappo-local-relative"}
+    assert resolve_config("mappo-local-relative").env == {"observation": "relative"}
     for keys in ALGOS.values():
         assert keys.get("family", "q") in FAMILIES
     assert not resolve_config("ippo").central_critic
