@@ -29,7 +29,8 @@ def test_a_planner_run_writes_the_learners_columns(tmp_path: Path, capsys) -> No
 
 
 def test_the_kept_planner_episodes_read_as_evaluation_zero() -> None:
-    paths = sorted(KEPT_RUNS.rglob(rundir.EPISODES_FILE))
+    # The learner runs kept since issue 14 (the PPO grid) have their own, per evaluation.
+    paths = [p for p in sorted(KEPT_RUNS.rglob(rundir.EPISODES_FILE)) if "planner-" in str(p)]
     assert paths, "docs/results keeps planner episodes"
     for path in paths:  # written before the learners kept theirs: no training_step column
         episodes = rundir.read_episodes(path)
