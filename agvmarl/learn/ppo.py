@@ -29,6 +29,7 @@ from agvmarl.learn.envs import BatchedEnv, EnvSpec
 from agvmarl.learn.family import Budget, Timers
 from agvmarl.learn.learner import build_agent
 from agvmarl.learn.networks import AgentNetwork, CriticNetwork
+from agvmarl.learn.rollout import collector_state, load_collector_state
 from agvmarl.rundir import train_seeds
 
 TEAM, LOCAL = 0, 1  # the critic's heads: the team return, the AGV's own return
@@ -273,37 +274,13 @@ class PPOCollector:
     def state_dict(self) -> dict[str, Any]:
         """Everything to continue exactly (between iterations: no rollout in progress); the
         environments too where they can say their state as arrays (our warehouse)."""
-        state_dict = getattr(self.env, "state_dict", None)
-        return {
-            "env": state_dict() if callable(state_dict) else None,
-            "hidden": self.hidden.cpu(),
-            "active": self.active,
-            "first": self.first,
-            "episode_return": self.episode_return,
-            "rng": self.rng.bit_generator.state,
-            "episodes_started": self.episodes_started,
-            "env_steps": self.env_steps,
-            "sim_time": self.sim_time,
-            "sim_cpu": self.sim_cpu,
-            "act_time": self.act_time,
-            "returns": self.returns,
-        }
+        return {**collector_state(self), "first": self.first, "episode_return": self.episode_return}
 
     def load_state_dict(self, d: dict[str, Any]) -> bool:
         """Restore; False when the environments restart from fresh resets."""
-        self.rng.bit_generator.state = d["rng"]
-        self.env_steps, self.sim_time = int(d["env_steps"]), float(d["sim_time"])
-        self.sim_cpu, self.act_time = float(d["sim_cpu"]), float(d["act_time"])
-        self.returns = list(d["returns"])
-        self.episodes_started = int(d["episodes_started"])
-        load = getattr(self.env, "load_state_dict", None)
-        if d["env"] is None or not callable(load):
-            self.episodes_started -= self.env.num_envs
-            self._start()
+        if not load_collector_state(self, d):
             return False
-        load(d["env"])
-        self.hidden = d["hidden"].to(self.device)
-        self.active, self.first = np.asarray(d["active"]), np.asarray(d["first"])
+        self.first = np.asarray(d["first"])
         self.episode_return = np.asarray(d["episode_return"])
         return True
 

@@ -133,37 +133,51 @@ class Collector:
         """Everything needed to continue exactly, as tensors, arrays and plain data: the
         environments too when they can say their state as such (``env.state_dict()``, as
         our warehouse does), else None (a PettingZoo env: its episodes restart on load)."""
-        state_dict = getattr(self.env, "state_dict", None)
-        return {
-            "env": state_dict() if callable(state_dict) else None,
-            "hidden": self.hidden.cpu(),
-            "active": self.active,
-            "length": self.length,
-            "steps": self.steps,
-            "rng": self.rng.bit_generator.state,
-            "episodes_started": self.episodes_started,
-            "env_steps": self.env_steps,
-            "sim_time": self.sim_time,
-            "sim_cpu": self.sim_cpu,
-            "act_time": self.act_time,
-            "returns": self.returns,
-        }
+        return {**collector_state(self), "length": self.length, "steps": self.steps}
 
     def load_state_dict(self, d: dict[str, Any]) -> bool:
         """Restore; returns False when the environments could not be restored (their
         episodes restart from fresh resets, so the continuation is not bit-identical)."""
-        self.rng.bit_generator.state = d["rng"]
-        self.env_steps, self.sim_time = int(d["env_steps"]), float(d["sim_time"])
-        self.sim_cpu = float(d.get("sim_cpu", 0.0))
-        self.act_time, self.returns = float(d["act_time"]), list(d["returns"])
-        self.episodes_started = int(d["episodes_started"])
-        load = getattr(self.env, "load_state_dict", None)
-        if d["env"] is None or not callable(load):
-            self.episodes_started -= self.env.num_envs
-            self._start()
+        if not load_collector_state(self, d):
             return False
-        load(d["env"])
-        self.hidden = d["hidden"].to(self.device)
-        self.active, self.length = np.asarray(d["active"]), np.asarray(d["length"])
+        self.length = np.asarray(d["length"])
         self.steps = {key: list(rows) for key, rows in d["steps"].items()}
         return True
+
+
+def collector_state(c: Any) -> dict[str, Any]:
+    """What every collector keeps in a checkpoint: the environments (``env.state_dict()``,
+    None where they cannot say it), the agents' hidden states, which envs are active, the
+    exploration rng, and the counters and clocks."""
+    state_dict = getattr(c.env, "state_dict", None)
+    return {
+        "env": state_dict() if callable(state_dict) else None,
+        "hidden": c.hidden.cpu(),
+        "active": c.active,
+        "rng": c.rng.bit_generator.state,
+        "episodes_started": c.episodes_started,
+        "env_steps": c.env_steps,
+        "sim_time": c.sim_time,
+        "sim_cpu": c.sim_cpu,
+        "act_time": c.act_time,
+        "returns": c.returns,
+    }
+
+
+def load_collector_state(c: Any, d: dict[str, Any]) -> bool:
+    """Restore what :func:`collector_state` kept; False (after fresh resets through
+    ``c._start()``) when the environments cannot be restored."""
+    c.rng.bit_generator.state = d["rng"]
+    c.env_steps, c.sim_time = int(d["env_steps"]), float(d["sim_time"])
+    c.sim_cpu = float(d.get("sim_cpu", 0.0))  # checkpoints from before it was kept
+    c.act_time, c.returns = float(d["act_time"]), list(d["returns"])
+    c.episodes_started = int(d["episodes_started"])
+    load = getattr(c.env, "load_state_dict", None)
+    if d["env"] is None or not callable(load):
+        c.episodes_started -= c.env.num_envs
+        c._start()
+        return False
+    load(d["env"])
+    c.hidden = d["hidden"].to(c.device)
+    c.active = np.asarray(d["active"])
+    return True
