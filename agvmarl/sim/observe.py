@@ -5,7 +5,8 @@ Two registries, chosen by the warehouse options of the same names:
 * :data:`OBSERVATIONS` (``observation``): classes built once per batch, since a local view
   keeps planes current as AGVs move. ``"paper"`` is SPEC §5's default; ``"shortest"``
   measures the distance channel along shortest paths; ``"relative"`` makes that channel
-  scale-free (each cell's distance minus the AGV's own), for warehouses of any size.
+  scale-free (each cell's distance minus the AGV's own), for warehouses of any size;
+  ``"neighbours"`` adds where the other AGVs in view stand and where they go next.
 * :data:`STATES` (``state``): global-state builders. ``"visits"`` (the paper's) is the
   normalised visit count; ``"rich"`` adds AGV positions, loads, targets and shelves.
 
@@ -26,6 +27,7 @@ import numpy as np
 from agvmarl.sim import kernels
 from agvmarl.sim.grid import Grid, TargetDistances
 from agvmarl.sim.state import WarehouseState
+from agvmarl.sim.tasks import PICKING
 
 
 class Observation:
@@ -290,11 +292,68 @@ class RelativeView(ShortestView):
         return np.ones(self.shape, dtype=np.float32)
 
 
+class NeighbourView(RelativeView):
+    """:class:`RelativeView` plus two channels on the other AGVs in the view, so that an AGV
+    can see who is about to move where (the sequential mask only says which cells are free).
+
+    Channel 2 is 1 on the cell each other AGV in view intends to stand on next: its own
+    cell while it has no target, stands on it or picks, else the neighbouring cell one
+    shortest-path step closer to its target (straight ahead on ties). Channel 3 is 1 where
+    another AGV stands. Both in the observer's rotated frame, like channels 0 and 1. Each
+    AGV still sees only its 9x9 neighbourhood; the intents come from the other AGVs' own
+    targets, as a broadcast of "where I go next" would.
+
+    Pairwise over the AGVs of an env, ``(B, N, N)``: cheap for the built-ins' 8-14 AGVs,
+    quadratic for fleets of hundreds.
+    """
+
+    channels = 4
+
+    def intended_cells(self, env: WarehouseState) -> np.ndarray:
+        """``(B, N)`` cell each AGV would move to along its shortest path (its own when it
+        has no target, is on it or is picking)."""
+        g, d = self.grid, self.distances
+        pos, rows = env.pos, d.rows
+        nbr = g.neighbours[pos][..., :4]  # (B, N, 4) cells N E S W, the sentinel off the grid
+        dist = d.values[rows[..., None], g.padded_index[nbr]]  # (B, N, 4)
+        # Off the grid, a wall or station, or (loaded) a storage cell other than the target.
+        under_shelf = env.loaded[..., None] & g.is_storage[nbr] & (nbr != env.target[..., None])
+        blocked = ~g.passable[nbr] | under_shelf
+        # Straight ahead wins ties: the others get a nudge below one step (1 / norm).
+        nudge = np.where(np.arange(4) == env.heading[..., None], 0.0, 0.25 / g.norm)
+        score = np.where(blocked, np.inf, dist + nudge)
+        step = np.take_along_axis(nbr, score.argmin(axis=-1)[..., None], axis=-1)[..., 0]
+        own = d.values[rows, g.padded_index[pos]]
+        stays = (rows == 0) | (own == 0) | (env.status == PICKING) | blocked.all(axis=-1)
+        return np.where(stays, pos, step)
+
+    def __call__(self, env: WarehouseState, out: np.ndarray | None = None) -> np.ndarray:
+        B, N = env.pos.shape
+        v, p, g = self.view_size, self.grid.pad, self.grid
+        if out is None:
+            out = np.empty((B, N, *self.shape), dtype=np.float32)
+        out[:, :, :2] = super().__call__(env)
+        out[:, :, 2:] = 0.0
+        heading = env.heading[:, :, None]  # (B, N, 1): the observer's
+        for channel, cells in ((2, self.intended_cells(env)), (3, env.pos)):
+            # Offsets of every other AGV's cell from every observer, (B, N, N).
+            dr = g.cell_row[cells][:, None, :] - g.cell_row[env.pos][:, :, None]
+            dc = g.cell_col[cells][:, None, :] - g.cell_col[env.pos][:, :, None]
+            # Into the observer's frame (heading = row 0), as LocalView's rotated planes.
+            vr = p + np.choose(heading, (dr, -dc, -dr, dc))
+            vc = p + np.choose(heading, (dc, dr, -dc, -dr))
+            seen = (vr >= 0) & (vr < v) & (vc >= 0) & (vc < v) & ~np.eye(N, dtype=bool)
+            b, i, _ = np.nonzero(seen)
+            out[b, i, channel, vr[seen], vc[seen]] = 1.0
+        return out
+
+
 # The ``observation`` option: name -> builder class.
 OBSERVATIONS: dict[str, type[Observation]] = {
     "paper": LocalView,
     "shortest": ShortestView,
     "relative": RelativeView,
+    "neighbours": NeighbourView,
 }
 
 

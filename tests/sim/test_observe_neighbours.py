@@ -1,0 +1,95 @@
+"""The ``neighbours`` observation: channels 2 and 3 against a literal per-AGV reference."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agvmarl.sim.core import WarehouseBatch
+from agvmarl.sim.tasks import PICKING
+
+# Grid offset (d_row, d_col) -> view (row, col) offset for an AGV heading N, E, S, W: the
+# heading is the view's row 0 (up), so what lies ahead is at row -1.
+_FRAME = {
+    0: lambda dr, dc: (dr, dc),
+    1: lambda dr, dc: (-dc, dr),
+    2: lambda dr, dc: (-dr, -dc),
+    3: lambda dr, dc: (dc, -dr),
+}
+_DIRS = ((-1, 0), (0, 1), (1, 0), (0, -1))  # N E S W
+
+
+def _intended(batch: WarehouseBatch, b: int, n: int) -> int:
+    """The cell AGV n of env b goes to next along its shortest path, by breadth-first steps."""
+    g = batch.grid
+    pos, target = int(batch.pos[b, n]), int(batch.target[b, n])
+    loaded = bool(batch.loaded[b, n])
+    if target < 0 or pos == target or batch.status[b, n] == PICKING:
+        return pos
+    steps = g.shortest_distances(target, loaded)
+    r, c = divmod(pos, g.cols)
+    best: tuple[int, int, int] | None = None
+    for d, (dr, dc) in enumerate(_DIRS):
+        rr, cc = r + dr, c + dc
+        if not (0 <= rr < g.rows and 0 <= cc < g.cols):
+            continue
+        cell = rr * g.cols + cc
+        if not g.passable[cell] or (loaded and g.is_storage[cell] and cell != target):
+            continue
+        key = (int(steps[cell]), int(d != batch.heading[b, n]), d)
+        if best is None or key < best:
+            best = key
+    if best is None:
+        return pos
+    dr, dc = _DIRS[best[2]]
+    return (r + dr) * g.cols + (c + dc)
+
+
+def _reference(batch: WarehouseBatch) -> np.ndarray:
+    """``(B, N, 2, v, v)``: channels 2 and 3 built one AGV pair at a time."""
+    B, N = batch.pos.shape
+    v = batch.obs_shape[-1]
+    p = v // 2
+    cols = batch.grid.cols
+    ref = np.zeros((B, N, 2, v, v), dtype=np.float32)
+    for b in range(B):
+        intents = [_intended(batch, b, j) for j in range(N)]
+        for i in range(N):
+            ri, ci = divmod(int(batch.pos[b, i]), cols)
+            to_view = _FRAME[int(batch.heading[b, i])]
+            for j in range(N):
+                if j == i:
+                    continue
+                for ch, cell in ((0, intents[j]), (1, int(batch.pos[b, j]))):
+                    rj, cj = divmod(cell, cols)
+                    vr, vc = to_view(rj - ri, cj - ci)
+                    if abs(vr) <= p and abs(vc) <= p:
+                        ref[b, i, ch, p + vr, p + vc] = 1.0
+    return ref
+
+
+def test_neighbour_channels_match_the_literal_reference() -> None:
+    batch = WarehouseBatch("large", num_envs=3, observation="neighbours", pick_steps=3)
+    batch.reset(seed=5)
+    rng = np.random.default_rng(0)
+    p = batch.obs_shape[-1] // 2
+    seen_others = seen_moves = 0
+    for _ in range(120):
+        obs = batch.observations()
+        assert obs.shape[2] == 4
+        np.testing.assert_array_equal(obs[:, :, 2:], _reference(batch))
+        # Where another AGV stands, channel 0 says nobody else could stand there.
+        assert (obs[:, :, 0][obs[:, :, 3] == 1.0] == 0.0).all()
+        assert (obs[:, :, 3, p, p] == 0.0).all()  # the observer itself is not marked
+        seen_others += int(obs[:, :, 3].sum())
+        seen_moves += int((obs[:, :, 2] != obs[:, :, 3]).sum())
+        actions, _ = batch.choose(rng.random((3, batch.n_agents, 5)), return_masks=False)
+        batch.step(actions)
+    assert seen_others > 100 and seen_moves > 100  # the channels were exercised
+
+
+def test_neighbours_keeps_the_relative_channels() -> None:
+    a = WarehouseBatch("small", num_envs=2, observation="neighbours")
+    r = WarehouseBatch("small", num_envs=2, observation="relative")
+    a.reset(seed=1)
+    r.reset(seed=1)
+    np.testing.assert_array_equal(a.observations()[:, :, :2], r.observations())
