@@ -201,6 +201,40 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="replace runs that differ in DEST")
     p.set_defaults(func=cmd_collect)
 
+    p = sub.add_parser(
+        "dagger",
+        help="DAgger: clone a planner, let the clone play, the planner label, aggregate",
+        description="DAgger rounds for behaviour cloning (agvmarl.experiments.dagger): "
+        "round 0 records the planner's episodes as DIR/demos-0.npz; round k clones every "
+        "demos file so far (DIR/clone-k, a bc-ppo run of 0 env steps), lets the clone play "
+        "while the planner labels its states (DIR/demos-k.npz). DIR/dagger.csv: each round's "
+        "deliveries and agreement with the planner. Prints the train command that clones all "
+        "rounds' demos and fine-tunes with PPO. Run again, it reuses the rounds already done.",
+    )
+    p.add_argument("--layout", default="small", help="built-in name or layout file")
+    p.add_argument("--algo", default="dagger-ppo", help="a bc-ppo algorithm preset")
+    p.add_argument("--rounds", type=int, default=3, help="rounds after the planner's own")
+    p.add_argument("--episodes", type=int, default=50, help="episodes recorded per round")
+    p.add_argument("--planner", default="whca", help="the teacher (a planner)")
+    p.add_argument(
+        "--option",
+        dest="options",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="planner option, e.g. --option window=12",
+    )
+    p.add_argument("--seed", type=seed_type, default=0, help="the clones' run seed")
+    p.add_argument(
+        "--first-seed",
+        type=seed_type,
+        default=5000,
+        help="episode seed of round 0's first episode (round k: + k x episodes)",
+    )
+    add_overrides_argument(p, "train config key of every clone, e.g. --set bc_steps=6000")
+    p.add_argument("--out", required=True, metavar="DIR", help="the rounds' directory")
+    p.set_defaults(func=cmd_dagger)
+
     p = sub.add_parser("report", help="HTML and Markdown report of a results directory")
     p.add_argument("results", help="results directory")
     p.add_argument(
@@ -711,6 +745,30 @@ def _check_suffix(path: str | None, allowed: tuple[str, ...], flag: str) -> None
     """Refuse an output file type before any episode is played."""
     if path is not None and Path(path).suffix.lower() not in allowed:
         raise ConfigError(f"{flag} {path}: the file must end in {' or '.join(allowed)}")
+
+
+def cmd_dagger(args: argparse.Namespace) -> int:
+    from agvmarl.config import parse_override
+    from agvmarl.experiments.dagger import dagger, finetune_command
+
+    _check_planners([args.planner])
+    options = dict(parse_override(o) for o in args.options)
+    overrides = dict(parse_override(o) for o in args.overrides)
+    rows = dagger(
+        args.out,
+        layout=args.layout,
+        algo=args.algo,
+        rounds=args.rounds,
+        episodes=args.episodes,
+        planner=args.planner,
+        planner_options=options,
+        overrides=overrides,
+        seed=args.seed,
+        first_seed=args.first_seed,
+    )
+    print(f"rounds in {Path(args.out) / 'dagger.csv'}; fine-tune with:")
+    print(finetune_command(args.out, rows, args.layout, args.algo))
+    return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:

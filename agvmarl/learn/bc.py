@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -51,26 +52,51 @@ def discounted_returns(reward: np.ndarray, gamma: float) -> np.ndarray:
 
 
 class DemoSet:
-    """A demos file as flat steps for cloning: ``obs (S, N, *obs)`` float16, ``state
-    (S, *state)`` float16 or None, ``mask (S, N, A)``, ``action (S, N)``, ``returns
-    (S, N, 2)`` (team, own). The last tenth of the episodes (at least one, if there are two
-    or more) is held out: ``held_out`` indexes its steps, ``train`` the others."""
+    """Demos (one file's, or several aggregated: DAgger's rounds) as flat steps for cloning:
+    ``obs (S, N, *obs)`` float16, ``state (S, *state)`` float16 or None, ``mask (S, N, A)``,
+    ``action (S, N)``, ``returns (S, N, 2)`` (team, own). The last tenth of each part's
+    episodes (at least one, if it has two or more) is held out: ``held_out`` indexes those
+    steps, ``train`` the others. ``meta``: the first part's metadata."""
 
-    def __init__(self, demos: Demos, gamma: float) -> None:
-        E, T = demos.episodes, demos.steps
-        self.obs = demos.obs.reshape(E * T, *demos.obs.shape[2:])
-        self.state = (
-            None if demos.state is None else demos.state.reshape(E * T, *demos.state.shape[2:])
-        )
-        self.mask = demos.mask.reshape(E * T, *demos.mask.shape[2:])
-        self.action = demos.action.reshape(E * T, -1)
-        team = np.broadcast_to(demos.team[..., None], demos.reward.shape)
-        returns = discounted_returns(np.stack([team, demos.reward], axis=-1), gamma)
-        self.returns = returns.reshape(E * T, *returns.shape[2:])
-        held = max(1, E // 10) if E >= 2 else 0
-        steps = np.arange(E * T)
-        self.train, self.held_out = steps[: (E - held) * T], steps[(E - held) * T :]
-        self.meta = demos.meta
+    def __init__(self, demos: Demos | Sequence[Demos], gamma: float) -> None:
+        parts = [demos] if isinstance(demos, Demos) else list(demos)
+        if not parts:
+            raise ConfigError("DemoSet needs at least one demos set")
+        obs: list[np.ndarray] = []
+        state: list[np.ndarray | None] = []
+        mask: list[np.ndarray] = []
+        action: list[np.ndarray] = []
+        returns: list[np.ndarray] = []
+        train: list[np.ndarray] = []
+        held_out: list[np.ndarray] = []
+        start = 0
+        for d in parts:
+            E, T = d.episodes, d.steps
+            obs.append(d.obs.reshape(E * T, *d.obs.shape[2:]))
+            state.append(None if d.state is None else d.state.reshape(E * T, *d.state.shape[2:]))
+            mask.append(d.mask.reshape(E * T, *d.mask.shape[2:]))
+            action.append(d.action.reshape(E * T, -1))
+            team = np.broadcast_to(d.team[..., None], d.reward.shape)
+            g = discounted_returns(np.stack([team, d.reward], axis=-1), gamma)
+            returns.append(g.reshape(E * T, *g.shape[2:]))
+            held = max(1, E // 10) if E >= 2 else 0
+            train.append(start + np.arange((E - held) * T))
+            held_out.append(start + np.arange((E - held) * T, E * T))
+            start += E * T
+        self.obs = np.concatenate(obs)
+        # Without every part's state there is none (the family refuses that for a critic).
+        states = [s for s in state if s is not None]
+        self.state = np.concatenate(states) if len(states) == len(parts) else None
+        self.mask = np.concatenate(mask)
+        self.action = np.concatenate(action)
+        self.returns = np.concatenate(returns)
+        self.train, self.held_out = np.concatenate(train), np.concatenate(held_out)
+        self.meta = parts[0].meta
+
+
+def demo_paths(spec: str) -> list[str]:
+    """The files of ``bc_demos``: one path, or several comma-separated (aggregated)."""
+    return [p.strip() for p in spec.split(",") if p.strip()]
 
 
 class BCPPOLearner(PPOLearner):
@@ -197,18 +223,21 @@ class BCPPOFamily(PPOFamily):
         self, cfg: TrainConfig, env: BatchedEnv, device: torch.device, timers: Timers
     ) -> None:
         super().__init__(cfg, env, device, timers)
-        demos = load_demos(cfg.bc_demos)
-        check_same_warehouse(demos, env, cfg.bc_demos)
-        shapes = (tuple(demos.obs.shape[3:]), demos.action.shape[2], demos.n_actions)
-        if shapes != (tuple(env.obs_shape), env.n_agents, env.n_actions):
-            raise ConfigError(
-                f"demos {cfg.bc_demos}: observations, AGVs, actions {shapes} differ from the "
-                f"run's {(tuple(env.obs_shape), env.n_agents, env.n_actions)}"
-            )
-        if cfg.central_critic and demos.state is None:
-            raise ConfigError(f"demos {cfg.bc_demos} have no global state; the critic needs it")
+        parts = []
+        for path in demo_paths(cfg.bc_demos):
+            demos = load_demos(path)
+            check_same_warehouse(demos, env, path)
+            shapes = (tuple(demos.obs.shape[3:]), demos.action.shape[2], demos.n_actions)
+            if shapes != (tuple(env.obs_shape), env.n_agents, env.n_actions):
+                raise ConfigError(
+                    f"demos {path}: observations, AGVs, actions {shapes} differ from the "
+                    f"run's {(tuple(env.obs_shape), env.n_agents, env.n_actions)}"
+                )
+            if cfg.central_critic and demos.state is None:
+                raise ConfigError(f"demos {path} have no global state; the critic needs it")
+            parts.append(demos)
         assert isinstance(self.learner, BCPPOLearner)
-        self.learner.demos = DemoSet(demos, cfg.gamma)
+        self.learner.demos = DemoSet(parts, cfg.gamma)
         self.bc_stats: dict[str, float] = {}
 
     def before_training(self) -> None:

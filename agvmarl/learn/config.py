@@ -135,7 +135,9 @@ class TrainConfig:
     critic_hidden: int = opt(64, "ppo: width of the critic's MLP")
 
     # --- behaviour cloning start (family bc-ppo, agvmarl/learn/bc.py): clone, then PPO
-    bc_demos: str = opt("", "bc-ppo: demos file (agvmarl baseline --demos) cloned before PPO")
+    bc_demos: str = opt(
+        "", "bc-ppo: demos file(s) (agvmarl baseline --demos), comma-separated, cloned before PPO"
+    )
     bc_steps: int = opt(3000, "bc-ppo: gradient steps of cloning before PPO (0: none)")
     bc_batch: int = opt(256, "bc-ppo: demo steps (each with all AGVs) per cloning step")
     bc_lr: float = opt(1e-3, "bc-ppo: Adam learning rate of cloning")
@@ -163,7 +165,6 @@ class TrainConfig:
             "eval_batch",
             "log_every",
             "checkpoint_every",
-            "total_env_steps",
             "eval_every_env_steps",
             "checkpoint_every_env_steps",
             "ppo_epochs",
@@ -174,6 +175,12 @@ class TrainConfig:
             value = getattr(self, name)
             if value < 1:
                 raise ConfigError(f"{name} must be >= 1, got {value}")
+        # 0 env steps: a bc-ppo run that only clones (DAgger's rounds: agvmarl dagger).
+        if self.total_env_steps < (0 if self.family == "bc-ppo" else 1):
+            raise ConfigError(
+                f"total_env_steps must be >= 1 (bc-ppo: >= 0, cloning only), got "
+                f"{self.total_env_steps}"
+            )
         for name in (
             "chunk_len",
             "burn_in",
