@@ -33,7 +33,7 @@ from agvmarl.demos import load_demos, save_demos
 from agvmarl.errors import ConfigError
 from agvmarl.experiments.sources import load_policy
 from agvmarl.learn.api import train
-from agvmarl.learn.config import resolve_config
+from agvmarl.learn.config import algo_preset, resolve_config
 from agvmarl.planners import make_planner
 from agvmarl.planners.demos import record_demos
 from agvmarl.sim.config import WarehouseConfig
@@ -82,12 +82,13 @@ def dagger(
         raise ConfigError(
             f"dagger: rounds must be >= 0 and episodes >= 1, got {rounds} and {episodes}"
         )
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    family = algo_preset(algo).get("family", "q")
+    if family != "bc-ppo":
+        raise ConfigError(f"dagger clones with a bc-ppo algorithm; {algo} is {family}")
     base = {**dict(overrides or {}), "layout": layout, "seed": seed}
     cfg = resolve_config(algo=algo, overrides={**base, "bc_demos": "-", "total_env_steps": 0})
-    if cfg.family != "bc-ppo":
-        raise ConfigError(f"dagger clones with a bc-ppo algorithm; {algo} is {cfg.family}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     warehouse = from_mapping(WarehouseConfig, cfg.env)
     options = dict(planner_options or {})
     rows: list[DaggerRound] = []
