@@ -3,7 +3,9 @@
 
 Before PPO's first iteration (:meth:`BCPPOFamily.before_training`, so the run's step-0
 evaluation shows the cloned policy) the actor is fitted to a teacher's demonstrations
-(:mod:`agvmarl.demos`, recorded by ``agvmarl baseline --demos``) by ``bc_steps`` Adam steps
+(:mod:`agvmarl.demos`, recorded by ``agvmarl baseline --demos``; ``bc_demos`` may name
+several files, comma-separated, cloned as one set: DAgger's rounds, ``agvmarl dagger``;
+a run of ``total_env_steps=0`` only clones) by ``bc_steps`` Adam steps
 (``bc_lr``) on batches of ``bc_batch`` demo steps, each with all N AGVs:
 
     L_bc = - mean over AGV-steps of log π(a_demo | o, M)
