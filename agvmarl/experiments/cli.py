@@ -127,6 +127,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="keep the cells an interrupted call logged (transfer.partial.csv beside --out, "
         "named after it); play only the rest",
     )
+    p.add_argument(
+        "--merge",
+        default=None,
+        metavar="CSV",
+        help="keep the cells of an earlier table (its CSV, e.g. the one --out replaces) and add "
+        "this call's runs to it; refused if a run or planner is in it already, or it was "
+        "played on other layouts or episodes",
+    )
     p.set_defaults(func=cmd_transfer)
 
     p = sub.add_parser(
@@ -572,6 +580,7 @@ def cmd_transfer(args: argparse.Namespace) -> int:
         args.steps,
         args.device,
         args.resume,
+        merge=None if args.merge is None else Path(args.merge),
     )
     return 0
 
@@ -587,12 +596,15 @@ def _write_transfer(
     device: str = "cpu",
     resume: bool = False,
     rerun: str = "the same command with --resume",
+    merge: Path | None = None,
 ) -> None:
     """Play every finished learner run under ``sources`` on ``layouts``; write the table.
 
     Each cell goes to ``<OUT stem>.partial.csv`` as soon as it is played, so an interrupted call
     loses at most the cell in progress and ``resume`` plays only the rest; the finished
-    table replaces ``OUT`` and ``OUT.csv`` (an earlier table stays until then).
+    table replaces ``OUT`` and ``OUT.csv`` (an earlier table stays until then). ``merge``:
+    an earlier table's CSV whose cells the new table keeps beside this call's (read before
+    anything is played, so it may be ``OUT.csv`` itself).
     """
     from agvmarl.experiments.tables import write_section
     from agvmarl.experiments.transfer import (
@@ -607,6 +619,12 @@ def _write_transfer(
     if not runs:
         raise AgvmarlError(f"no finished learner runs in {', '.join(map(str, sources))}")
     partial = out.with_suffix(".partial.csv")
+    earlier = []
+    if merge is not None:
+        if not merge.is_file():
+            raise AgvmarlError(f"--merge: {merge} is not there (no table to merge into)")
+        earlier = read_transfer_csv(merge)
+        print(f"merging: {len(earlier)} cells kept from {merge}")
     done = []
     if resume:
         if not partial.is_file():
@@ -630,7 +648,7 @@ def _write_transfer(
     first = HELD_OUT_SEED if seed is None else seed
     try:
         cells = evaluate_transfer(
-            runs, layouts, planners, episodes, first, steps, device, show, done
+            runs, layouts, planners, episodes, first, steps, device, show, done, earlier
         )
     except KeyboardInterrupt:
         print(

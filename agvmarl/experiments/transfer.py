@@ -12,6 +12,9 @@ summarised over its runs (seeds) with the 95 % Student-t interval.
 Cells are deterministic (same checkpoint, same episode seeds), so a table interrupted half
 way can be completed: the CSV gets each cell as it is played, and :func:`read_transfer_csv`
 gives them back to :func:`evaluate_transfer` (``done=``), which plays only the rest.
+
+A table can also grow: the cells of an earlier table (``merge=``, e.g. its CSV read back)
+are kept as they are, beside the cells of new runs played on the same layouts and episodes.
 """
 
 from __future__ import annotations
@@ -86,6 +89,7 @@ def evaluate_transfer(
     device: str = "cpu",
     progress: Callable[[Cell], None] | None = None,
     done: Sequence[Cell] = (),
+    merge: Sequence[Cell] = (),
 ) -> list[Cell]:
     """Play each run (and each planner) on each layout of ``layouts``; one :class:`Cell`
     per (source, layout). ``steps`` replaces the episode length (default: the run's).
@@ -93,9 +97,14 @@ def evaluate_transfer(
     ``done``: cells of an earlier, interrupted call with the same ``episodes``, ``seed`` and
     ``steps`` (AgvmarlError otherwise); they are kept in place and not played again, and
     ``progress`` is called for the new cells only.
+
+    ``merge``: the cells of an earlier table of other sources, kept as they are: the learner
+    cells first, then this call's, then the planners' (see :func:`check_merge`).
     """
     for ref in layouts:
         load_layout(ref)  # a bad layout fails before anything is played
+    read = [run if isinstance(run, Run) else read_run(run) for run in runs]
+    check_merge(merge, [str(run.path) for run in read], layouts, planners, episodes, seed, steps)
     kept: dict[tuple[str, str], Cell] = {}
     for cell in done:
         if (cell.episodes, cell.first_seed, cell.steps) != (episodes, seed, steps):
@@ -124,8 +133,7 @@ def evaluate_transfer(
         return known is not None
 
     reference_config = None
-    for run in runs:
-        run = run if isinstance(run, Run) else read_run(run)
+    for run in read:
         name = str(run.path)
         # The planners play in the first run's warehouse (same options, e.g. max_steps).
         reference_config = reference_config or warehouse_config(run.config)
@@ -142,7 +150,73 @@ def evaluate_transfer(
             planner = from_planner(planner_name, ref, reference_config)
             if not keep(planner.label, ref):
                 play(planner, f"planner:{planner_name}", "", planner.label)
-    return cells
+    # Learners before planners, the earlier table's cells first in each (a stable sort).
+    return sorted([*merge, *cells], key=lambda c: c.algo.startswith("planner:"))
+
+
+def check_merge(
+    merge: Sequence[Cell],
+    sources: Sequence[str],
+    layouts: Sequence[str],
+    planners: Sequence[str] = (),
+    episodes: int = 10,
+    seed: int = HELD_OUT_SEED,
+    steps: int | None = None,
+) -> None:
+    """AgvmarlError unless the cells of an earlier table (``merge``) can stand beside new
+    ones: the same ``episodes``, ``seed`` and ``steps``, the same target ``layouts`` (as
+    names), each of its cells once, and none of the new ``sources`` (run directories) or
+    ``planners`` in it already. A run is matched by its path resolved, or by its last three
+    parts (``<layout>/<algo>/seed<k>`` in a results folder: a collected copy of a run is the
+    same run)."""
+    if not merge:
+        return
+    played = {(c.episodes, c.first_seed, c.steps) for c in merge}
+    if played != {(episodes, seed, steps)}:
+        was = " and ".join(
+            f"--episodes {e} --seed {f} --steps {s}" for e, f, s in sorted(played, key=str)
+        )
+        raise AgvmarlError(
+            f"the table to merge was played with {was}; this call asks for --episodes "
+            f"{episodes} --seed {seed} --steps {steps}"
+        )
+    known = sorted({c.evaluated_on for c in merge})
+    asked = sorted({layout_name(ref) for ref in layouts})
+    if known != asked:
+        raise AgvmarlError(
+            f"the table to merge covers the layouts {', '.join(known)}; this call plays "
+            f"{', '.join(asked)} (the same targets, or the table would have holes)"
+        )
+    seen: set[tuple[str, str]] = set()
+    for cell in merge:
+        if (cell.source, cell.evaluated_on) in seen:
+            raise AgvmarlError(f"the table to merge has {cell.source} on {cell.evaluated_on} twice")
+        seen.add((cell.source, cell.evaluated_on))
+
+    def identities(source: str) -> list[tuple[str, ...]]:
+        path = Path(source)
+        return [(str(path.resolve()),)] + ([path.parts[-3:]] if len(path.parts) >= 3 else [])
+
+    known_runs = {
+        key: c.source
+        for c in merge
+        if not c.algo.startswith("planner:")
+        for key in identities(c.source)
+    }
+    for source in sources:
+        twice = next((known_runs[k] for k in identities(source) if k in known_runs), None)
+        if twice is not None:
+            raise AgvmarlError(
+                f"{source}: this run is already in the table to merge (as {twice}); leave it "
+                "out of this call or out of that table"
+            )
+    algos = {c.algo for c in merge}
+    for name in planners:
+        if f"planner:{name}" in algos:
+            raise AgvmarlError(
+                f"planner {name}: already in the table to merge; leave --planner {name} out "
+                "(its cells are kept)"
+            )
 
 
 def _groups(cells: Sequence[Cell]) -> dict[tuple[str, str], dict[str, list[Cell]]]:

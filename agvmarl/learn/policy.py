@@ -36,6 +36,11 @@ class LearnedPolicy:
     evaluations share one batched simulation. Each network sees only its own slice and the
     environments are independent, so the results equal K separate evaluations.
     ``net_time`` and ``net_cpu`` accumulate the wall and CPU seconds spent in the networks.
+
+    ``threads``: torch's intra-op threads while it plays, set at each :meth:`reset` (None
+    leaves torch's setting alone). A run's policy gets the run's ``threads`` (default 1):
+    with torch's default of one thread per core, a busy machine made these small networks
+    15-25x slower (BENCHMARKS.md, "Transfer table").
     """
 
     def __init__(
@@ -43,11 +48,13 @@ class LearnedPolicy:
         agent: AgentNetwork | Sequence[AgentNetwork],
         name: str = "learned",
         device: str | torch.device = "cpu",
+        threads: int | None = None,
     ) -> None:
         self.agents = [a.eval() for a in ([agent] if isinstance(agent, AgentNetwork) else agent)]
         self.agent = self.agents[0]
         self.name = name
         self.device = torch.device(device)
+        self.threads = threads
         self.hidden: list[torch.Tensor] | None = None  # one GRU state per network
         self._batch: tuple[int, int] | None = None  # (environments, agents) of the state
         self.net_time = 0.0
@@ -63,6 +70,8 @@ class LearnedPolicy:
             raise ValueError(
                 f"{env.num_envs} environments do not split evenly over {len(self.agents)} networks"
             )
+        if self.threads is not None and torch.get_num_threads() != self.threads:
+            torch.set_num_threads(self.threads)
         per = env.num_envs // len(self.agents)
         # The env's own agent count: a network trained on one layout may drive another.
         self.hidden = [a.init_hidden(per, self.device, env.n_agents) for a in self.agents]
@@ -133,10 +142,11 @@ def _explain_missing_model(run_dir: Path) -> None:
 
 
 def load_learned_policy(run_dir: str | Path, device: str = "cpu") -> LearnedPolicy:
-    """The greedy policy of a learner's run directory (for heat maps, replays, evaluation).
-    Any run directory, learner or planner: :func:`agvmarl.experiments.sources.load_policy`."""
+    """The greedy policy of a learner's run directory (for heat maps, replays, evaluation),
+    playing with the run's torch ``threads``. Any run directory, learner or planner:
+    :func:`agvmarl.experiments.sources.load_policy`."""
     cfg, agent, _ = load_model(run_dir, device)
-    return LearnedPolicy(agent, name=cfg.algo, device=device)
+    return LearnedPolicy(agent, name=cfg.algo, device=device, threads=cfg.torch_threads())
 
 
 class DictPolicy:

@@ -178,3 +178,70 @@ def test_an_interrupted_transfer_keeps_its_cells_and_resumes(
     assert out.read_text() == resumed_md
     assert main([*argv, "--resume"]) == 2
     assert "nothing to resume" in capsys.readouterr().err
+
+
+def test_new_runs_merge_into_an_earlier_table_and_duplicates_are_refused(results, tmp_path):
+    root, other = results
+    seed0, seed1 = transfer.learner_runs([root])
+    layouts = ["small", str(other)]
+    both = transfer.evaluate_transfer([seed0, seed1], layouts, ["greedy"], episodes=1, steps=20)
+    # An earlier table of seed 0 and the planner, read back from its CSV, grows by seed 1.
+    first = transfer.evaluate_transfer([seed0], layouts, ["greedy"], episodes=1, steps=20)
+    _, path = write_section(transfer.transfer_section(first), tmp_path / "first.md")
+    earlier = transfer.read_transfer_csv(path)
+    merged = transfer.evaluate_transfer([seed1], layouts, episodes=1, steps=20, merge=earlier)
+    assert [(c.source, c.evaluated_on) for c in merged] == [
+        (c.source, c.evaluated_on) for c in both
+    ]  # learners (the earlier table's first), then the planner
+    for a, b in zip(merged, both, strict=True):
+        assert a.metrics == pytest.approx(b.metrics, nan_ok=True)
+    refused = {
+        "already in the table to merge": dict(runs=[seed0]),
+        "planner greedy: already in": dict(runs=[seed1], planners=["greedy"]),
+        "played with --episodes 1": dict(runs=[seed1], episodes=2),
+        "covers the layouts other, small": dict(runs=[seed1], layouts=["small"]),
+    }
+    for message, asked in refused.items():
+        call = {"runs": [seed1], "layouts": layouts, "episodes": 1, "steps": 20, **asked}
+        with pytest.raises(AgvmarlError, match=message):
+            transfer.evaluate_transfer(**call, merge=earlier)
+    # A collected copy of a run (same <layout>/<algo>/seed<k>) is the same run.
+    with pytest.raises(AgvmarlError, match="already in the table"):
+        transfer.check_merge(earlier, ["elsewhere/runs/small/qmix/seed0"], layouts, (), 1, steps=20)
+    with pytest.raises(AgvmarlError, match="twice"):
+        transfer.check_merge([*earlier, earlier[0]], [], layouts, (), 1, steps=20)
+
+
+def test_the_transfer_cli_merges_into_the_table_it_replaces(results, tmp_path, capsys):
+    root, other = results
+    out = tmp_path / "transfer.md"
+    argv = ["transfer", "--layouts", f"small,{other}", "--episodes", "1", "--steps", "10"]
+    argv += ["--out", str(out)]
+    assert main([*argv, str(root / "runs/small/qmix/seed0"), "--planner", "greedy"]) == 0
+    table = out.with_suffix(".csv")
+    merge = [*argv, str(root / "runs/small/qmix/seed1"), "--merge", str(table)]
+    assert main(merge) == 0
+    assert "merging: 4 cells kept" in capsys.readouterr().out
+    cells = transfer.read_transfer_csv(table)
+    assert [c.source.split("/")[-1] for c in cells] == ["seed0"] * 2 + ["seed1"] * 2 + [
+        "greedy (planner)"
+    ] * 2
+    assert "| qmix | small | 2 |" in out.read_text()
+    assert main(merge) == 2  # seed 1 is in the table now
+    assert "already in the table to merge" in capsys.readouterr().err
+    assert main([*merge[:-1], str(tmp_path / "none.csv")]) == 2
+    assert "none.csv" in capsys.readouterr().err
+
+
+def test_a_runs_policy_plays_with_the_runs_torch_threads(results):
+    import torch
+
+    root, _ = results
+    source = from_run(root / "runs/small/qmix/seed0")
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        evaluate(source.policy, "small", 1, 0, WarehouseConfig(max_steps=5))
+        assert torch.get_num_threads() == 1  # the run's threads (its config's default)
+    finally:
+        torch.set_num_threads(before)
