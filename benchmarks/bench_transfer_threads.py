@@ -45,8 +45,9 @@ def main() -> None:
             policy.threads, policy.net_time = threads, 0.0  # set at each evaluate's reset
             t0, c0 = time.perf_counter(), time.process_time()
             deliveries = [
-                evaluate(policy, source.on(ref).layout, args.episodes, HELD_OUT_SEED, source.config)
-                .mean["deliveries"]
+                evaluate(
+                    policy, source.on(ref).layout, args.episodes, HELD_OUT_SEED, source.config
+                ).mean["deliveries"]
                 for ref in layouts
             ]
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0

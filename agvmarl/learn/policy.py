@@ -39,8 +39,8 @@ class LearnedPolicy:
 
     ``threads``: torch's intra-op threads while it plays, set at each :meth:`reset` (None
     leaves torch's setting alone). A run's policy gets the run's ``threads`` (default 1):
-    with torch's default of one thread per core, a busy machine made these small networks
-    15-25x slower (BENCHMARKS.md, "Transfer table").
+    with torch's default of one thread per core, the transfer table's evaluations were 14x
+    slower on a busy machine (BENCHMARKS.md, "Transfer table: torch threads").
     """
 
     def __init__(
