@@ -341,6 +341,10 @@ class WarehouseBatch:
         """``(B, cells+1)`` index of the AGV on each cell, -1 if none (rebuilt from ``pos``;
         the same array on every call, valid until the next)."""
         flat = self._occ.reshape(-1)
+        jit = kernels.compiled()
+        if jit is not None:
+            self._occ_set = jit.occupy(flat, self._occ_set, self.pos, self.n_cells + 1)
+            return self._occ
         flat[self._occ_set] = -1  # clear only what the last call set
         self._occ_set = (self.pos + self._env_offset).ravel()
         flat[self._occ_set] = self._agent_tile
@@ -407,7 +411,7 @@ class WarehouseBatch:
         self.observer.reset(self)
         self.open_tasks[:] = 0
         self.visits[:] = 0
-        np.add.at(self.visits.reshape(-1), (self.pos + self._env_offset).ravel(), 1)
+        self._count_visits()
         self.metrics.reset()
         tasks.assign(self)
         if self.config.idle == "return":
@@ -586,7 +590,7 @@ class WarehouseBatch:
         collisions = count_collisions(
             self._occ, old_pos, final, old_loaded, old_shelf_under, self.passable
         )  # self._occ still holds the old positions (built by _moves or _kernel_state)
-        np.add.at(self.visits.reshape(-1), (final + self._env_offset).ravel(), 1)
+        self._count_visits()
 
         # 3. Rewards (SPEC §6 by default; the reward option).
         arrived = had_target & (final == self.target)
@@ -607,6 +611,13 @@ class WarehouseBatch:
         truncated = self.t >= self.config.max_steps
         return StepResult(rewards, global_reward, overridden, np.zeros(B, dtype=bool), truncated)
 
+    def _count_visits(self) -> None:
+        jit = kernels.compiled()
+        if jit is not None:
+            jit.count_visits(self.visits, self.pos)
+        else:
+            np.add.at(self.visits.reshape(-1), (self.pos + self._env_offset).ravel(), 1)
+
     def _refresh_distances(self) -> None:
         for table in self.distances.values():
             table.update(self.target, self.loaded)
@@ -615,8 +626,14 @@ class WarehouseBatch:
         # Called once the state of a step (or reset) is final: new state, new caches.
         self._version += 1
         self._moves_cache = None
+        jit = kernels.compiled()
         if self.config.agent_order == "fixed":
             self.order = np.tile(self._agent_ids, (self.num_envs, 1))
+        elif jit is not None:
+            self.order, self.rank = jit.draw_order(
+                self.seeds, self.episode, self.t, Draw.ORDER, self.n_agents
+            )
+            return
         else:
             self.order = np.argsort(self.random_keys(Draw.ORDER, (self.n_agents,)), axis=1)
         self.rank = np.argsort(self.order, axis=1)

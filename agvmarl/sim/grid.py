@@ -16,6 +16,8 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
+from agvmarl.sim import kernels  # kernels imports only agvmarl.errors: no cycle
+
 # Heading/direction codes and their (d_row, d_col): N, E, S, W.
 DIRECTIONS = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)
 HEADING_NAMES = ("N", "E", "S", "W")
@@ -70,8 +72,6 @@ def breadth_first(
     Returns:
         ``(cells+1,)`` int64 distances (the sentinel is ``unreachable``).
     """
-    from agvmarl.sim import kernels  # kernels -> errors only, but grid sits below everything
-
     jit = kernels.compiled()
     if jit is not None:
         return jit.breadth_first(
@@ -197,6 +197,9 @@ class Grid:
         self.target_slot[self.target_cells] = np.arange(self.target_cells.size)
         self.n_target_slots = T = self.target_cells.size
         self.unreachable = np.int32(4 * HW + 4)
+        # The cells a path may enter: (0) unloaded, every passable cell; (1) loaded, those
+        # outside storage (a storage cell is only a loaded path's end, see below).
+        self.through = np.stack([self.passable, self.passable & ~self.is_storage])
         # Shortest distances per load state (0 unloaded, 1 loaded) and target slot, filled on
         # first use (np.empty: untouched rows cost nothing; valid once _ready says so).
         self._paths = np.empty((2, T, HW + 1), dtype=np.int32)
@@ -220,9 +223,28 @@ class Grid:
             self._ready[li, slot] = True
         return self._paths[li, slot, : self.n_cells]
 
+    def path_tables(self) -> tuple:
+        """What the compiled task cycle reads to look shortest paths up and fill them on
+        first use (:func:`agvmarl.sim.jit._path_length`): ``(paths, ready, through,
+        neighbours, is_storage, target_slot, unreachable)``."""
+        return (
+            self._paths,
+            self._ready,
+            self.through,
+            self.neighbours,
+            self.is_storage,
+            self.target_slot,
+            self.unreachable,
+        )
+
     def _compute_paths(self, target: int, loaded: int) -> np.ndarray:
         HW, far = self.n_cells, int(self.unreachable)
-        through = self.passable & ~self.is_storage if loaded else self.passable
+        through = self.through[loaded]
+        jit = kernels.compiled()
+        if jit is not None:
+            return jit.shortest_paths(
+                self.neighbours, through, self.is_storage, target, bool(loaded), far
+            )
         dist = breadth_first(self.neighbours, through, [target], far)
         if loaded:
             # Storage cells: one step from their best non-storage neighbour.
@@ -244,6 +266,11 @@ class Grid:
 
     def nearest_pse(self, station: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """Nearest entrance (loaded shortest path; lowest index on ties) of each station."""
+        return self.nearest_pse_table()[station, pos]
+
+    def nearest_pse_table(self) -> np.ndarray:
+        """``(stations, cells+1)`` int64: the nearest entrance of each station from each cell
+        (:meth:`nearest_pse`), built on first use."""
         if self._nearest_pse_table is None:
             table = np.empty((len(self.station_pses), self.n_cells + 1), dtype=np.int64)
             for st, pses in enumerate(self.station_pses):
@@ -251,7 +278,7 @@ class Grid:
                 table[st, : self.n_cells] = pses[np.argmin(d, axis=0)]
                 table[st, self.n_cells] = pses[0]
             self._nearest_pse_table = table
-        return self._nearest_pse_table[station, pos]
+        return self._nearest_pse_table
 
 
 class TargetDistances:
@@ -303,6 +330,9 @@ class TargetDistances:
 
     def now(self, pos: np.ndarray) -> np.ndarray:
         """``(B, N)`` distance of each AGV standing on ``pos`` to its target (0 without one)."""
+        jit = kernels.compiled()
+        if jit is not None:
+            return jit.distances_now(self.values, self.rows, self.grid.padded_index, pos)
         return self.values[self.rows, self.grid.padded_index[pos]]
 
     def _fill(self, target: int, loaded: bool) -> np.ndarray:

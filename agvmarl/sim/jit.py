@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-# agvmarl.sim.grid.STOP and agvmarl.sim.tasks.PICKING, not imported: grid.breadth_first
+# agvmarl.sim.grid.STOP and the statuses of agvmarl.sim.tasks, not imported: grid.breadth_first
 # loads this module, so importing grid here would be a cycle (tests/sim/test_kernels.py
 # checks that they agree).
 STOP = 0
-PICKING = 3
+WAITING, TO_SHELF, TO_PSE, PICKING, TO_STORAGE = range(5)
 
 _FAST: dict[str, Any] = {"cache": True, "nogil": True, "boundscheck": False}
 
@@ -250,12 +250,14 @@ def count_collisions(occupant, old, new, old_loaded, shelf_under, passable):
     loaded AGVs moved onto a resting shelf) as ``(B,)`` int64."""
     B, N = new.shape
     out = np.zeros(B, dtype=np.int64)
+    seen_in = np.full(occupant.shape[1], -1, dtype=np.int64)  # the last env with an AGV here
     for b in range(B):
-        srt = np.sort(new[b])
-        count = 0
-        for k in range(1, N):
-            if srt[k] == srt[k - 1]:
+        count = 0  # AGVs on a cell an earlier AGV of the env took: the sorted pairs' count
+        for i in range(N):
+            c = new[b, i]
+            if seen_in[c] == b:
                 count += 1
+            seen_in[c] = b
         swaps = 0
         for i in range(N):
             c = new[b, i]
@@ -266,3 +268,294 @@ def count_collisions(occupant, old, new, old_loaded, shelf_under, passable):
                 count += 1
         out[b] = count + swaps // 2
     return out
+
+
+@kernel
+def count_visits(visits, pos):
+    """``visits`` ``(B, cells+1)`` += 1 on each AGV's cell ``pos`` ``(B, N)`` (the
+    ``np.add.at`` of ``WarehouseBatch.step``)."""
+    B, N = pos.shape
+    for b in range(B):
+        for i in range(N):
+            visits[b, pos[b, i]] += 1
+
+
+@kernel
+def occupy(flat_occ, previous, pos, stride):
+    """``WarehouseBatch.occupancy``: clear the flat cells ``previous`` of ``flat_occ``
+    ``(B * stride,)``, write each AGV's index on its cell of ``pos`` ``(B, N)``; returns the
+    flat cells written ``(B * N,)`` (what the next call clears)."""
+    for c in previous:
+        flat_occ[c] = -1
+    B, N = pos.shape
+    written = np.empty(B * N, dtype=np.int64)
+    for b in range(B):
+        for i in range(N):
+            c = b * stride + pos[b, i]
+            flat_occ[c] = i
+            written[b * N + i] = c
+    return written
+
+
+@kernel
+def distances_now(values, rows, padded_index, pos):
+    """:meth:`agvmarl.sim.grid.TargetDistances.now`: ``values[rows, padded_index[pos]]``
+    as ``(B, N)`` float32."""
+    B, N = pos.shape
+    out = np.empty((B, N), dtype=np.float32)
+    for b in range(B):
+        for i in range(N):
+            out[b, i] = values[rows[b, i], padded_index[pos[b, i]]]
+    return out
+
+
+# ---------------------------------------------------------------------- shortest paths
+@kernel
+def shortest_paths(neighbours, through, is_storage, target, loaded, unreachable):
+    """:meth:`agvmarl.sim.grid.Grid._compute_paths`: ``(cells+1,)`` int64 distances to
+    ``target`` through the cells ``through`` ``(cells+1,)``; ``loaded``: a storage cell no
+    path reaches is one step from its best neighbour (read before any is changed)."""
+    dist = breadth_first(neighbours, through, np.array([target], dtype=np.int64), unreachable)
+    if loaded:
+        before = dist.copy()
+        for c in range(dist.size - 1):
+            if is_storage[c] and before[c] == unreachable:
+                best = unreachable
+                for k in range(4):
+                    best = min(best, before[neighbours[c, k]])
+                dist[c] = best + 1 if best < unreachable else unreachable
+    return dist
+
+
+@kernel
+def _path_length(paths, ready, through, neighbours, is_storage, target_slot, unreachable,
+                 loaded, target, cell):  # fmt: skip
+    """Shortest steps from ``cell`` to ``target`` (:meth:`agvmarl.sim.grid.Grid.path_lengths`
+    for one AGV), filling the table row ``paths[loaded, slot]`` ``(cells+1,)`` int32 on
+    first use as ``Grid.shortest_distances`` does."""
+    li = 1 if loaded else 0
+    slot = target_slot[target]
+    if not ready[li, slot]:
+        dist = shortest_paths(neighbours, through[li], is_storage, target, loaded, unreachable)
+        for c in range(dist.size):
+            paths[li, slot, c] = dist[c]
+        ready[li, slot] = True
+    return paths[li, slot, cell]
+
+
+# ---------------------------------------------------------------------- the task cycle
+@kernel
+def _draw_base(seed, episode, t, purpose, sub):
+    """The per-(env, step, purpose, sub-draw) word of :func:`agvmarl.sim.rng.keys`; key
+    ``k`` of the draw is :func:`_draw` ``(base, k)``."""
+    word = _mix64(np.uint64((purpose << 32) | sub) + _G)
+    step_word = np.uint64(episode) * np.uint64(0x100000000) + np.uint64(t)
+    return _mix64(_mix64(seed ^ _mix64(step_word + _G)) ^ word)
+
+
+@kernel
+def _draw(base, k):
+    return _mix64(base + np.uint64(k + 1) * _G)
+
+
+@kernel
+def draw_order(seeds, episode, t, purpose, n_agents):
+    """``WarehouseBatch._draw_order``, random: ``order`` ``(B, N)`` int64, the argsort of the
+    keys of draw ``purpose``, and ``rank`` its inverse. The keys are 64-bit hashes, distinct
+    but with probability ~N²/2^65, so any sort gives NumPy's argsort."""
+    B, N = seeds.size, n_agents
+    order = np.empty((B, N), dtype=np.int64)
+    rank = np.empty((B, N), dtype=np.int64)
+    keys_b = np.empty(N, dtype=np.uint64)
+    for b in range(B):
+        base = _draw_base(seeds[b], episode[b], t[b], purpose, 0)
+        for k in range(N):
+            keys_b[k] = _draw(base, k)
+        idx = np.argsort(keys_b)
+        for k in range(N):
+            order[b, k] = idx[k]
+            rank[b, idx[k]] = k
+    return order, rank
+
+
+@kernel
+def _start_leg(tables, loaded, b, i, t_b, target, pos, leg_start, leg_optimal):
+    """:func:`agvmarl.sim.tasks.start_legs` for AGV ``i`` of env ``b``; ``tables`` is
+    :meth:`agvmarl.sim.grid.Grid.path_tables`."""
+    paths, ready, through, neighbours, is_storage, target_slot, unreachable = tables
+    leg_start[b, i] = t_b
+    leg_optimal[b, i] = _path_length(paths, ready, through, neighbours, is_storage, target_slot,
+                                     unreachable, loaded, target[b, i], pos[b, i])  # fmt: skip
+
+
+@kernel
+def _free_draw(base, n, free):
+    """``argmax(where(free, keys, 0))`` over the ``n`` keys of the draw ``base`` for the
+    entries where ``free(k)`` (a bool array): the first largest key, 0 when none is free.
+    Keys of entries that are not free are not computed."""
+    best = np.uint64(0)
+    pick = 0
+    for k in range(n):
+        if free[k]:
+            key = _draw(base, k)
+            if key > best:
+                best, pick = key, k
+    return pick
+
+
+@kernel
+def advance(status_before, arrived, pick_steps, storage_purpose, seeds, episode, t, cells,
+            nearest_pse, tables, pos, status, target, loaded, station, pick_timer, shelf,
+            requested, reserved, open_tasks, leg_start, leg_optimal, deliveries):  # fmt: skip
+    """:func:`agvmarl.sim.tasks.advance` and its :func:`~agvmarl.sim.tasks.send_to_storage`,
+    env by env, but the finished legs' metrics (``metrics.finish_legs``, called before).
+
+    ``status_before``, ``arrived`` ``(B, N)``; ``cells`` the storage cells;
+    ``nearest_pse`` ``(stations, cells+1)`` (:meth:`agvmarl.sim.grid.Grid.nearest_pse`'s
+    table); ``tables`` :meth:`~agvmarl.sim.grid.Grid.path_tables`; then the state arrays
+    updated in place, ``deliveries`` the ``(B,)`` float64 metric sum.
+    """
+    B, N = pos.shape
+    C = cells.size
+    free = np.empty(C, dtype=np.bool_)
+    for b in range(B):
+        busy = False
+        for i in range(N):
+            busy = busy or arrived[b, i] or status[b, i] == PICKING
+        if not busy:
+            continue  # nothing below would change (most envs, most steps)
+        for i in range(N):  # lift the shelf: carry it to the station's nearest entrance
+            if arrived[b, i] and status_before[b, i] == TO_SHELF:
+                c = pos[b, i]
+                shelf[b, c] = False
+                requested[b, c] = False
+                loaded[b, i] = True
+                status[b, i] = TO_PSE
+                target[b, i] = nearest_pse[station[b, i], c]
+                _start_leg(tables, True, b, i, t[b], target, pos, leg_start, leg_optimal)
+        delivered = 0
+        for i in range(N):
+            if arrived[b, i] and status_before[b, i] == TO_PSE:
+                delivered += 1
+                status[b, i] = PICKING
+                pick_timer[b, i] = pick_steps + 1  # counted down below
+                target[b, i] = -1
+        deliveries[b] += delivered
+        rnd = 0  # send_to_storage: one draw per AGV whose picking ended, lowest index first
+        for i in range(N):
+            if status[b, i] != PICKING:
+                continue
+            pick_timer[b, i] -= 1
+            if pick_timer[b, i] > 0:
+                continue
+            open_tasks[b, station[b, i]] -= 1
+            station[b, i] = -1
+            status[b, i] = TO_STORAGE
+            for k in range(C):
+                free[k] = not shelf[b, cells[k]] and not reserved[b, cells[k]]
+            base = _draw_base(seeds[b], episode[b], t[b], storage_purpose, rnd)
+            choice = cells[_free_draw(base, C, free)]
+            target[b, i] = choice
+            reserved[b, choice] = True
+            _start_leg(tables, True, b, i, t[b], target, pos, leg_start, leg_optimal)
+            rnd += 1
+        for i in range(N):
+            if arrived[b, i] and status_before[b, i] == TO_STORAGE:  # lay the shelf down
+                c = pos[b, i]
+                shelf[b, c] = True
+                reserved[b, c] = False
+                loaded[b, i] = False
+                status[b, i] = WAITING
+                target[b, i] = -1
+            elif arrived[b, i] and status_before[b, i] == WAITING:  # home ("return" mode)
+                target[b, i] = -1
+
+
+@kernel
+def assign(station_purpose, shelf_purpose, agent_purpose, seeds, episode, t, cells, capacity,
+           tables, pos, status, target, station, shelf, requested, open_tasks, leg_start,
+           leg_optimal):  # fmt: skip
+    """:func:`agvmarl.sim.tasks.assign`, env by env: rounds while the env has a waiting AGV,
+    a free shelf and a station below ``capacity``; in each, the stations in the order of
+    their keys each give their best-keyed free shelf to the best-keyed waiting AGV.
+    Arguments as in :func:`advance`; ``open_tasks`` ``(B, stations)``."""
+    B, N = pos.shape
+    C, S = cells.size, open_tasks.shape[1]
+    waiting = np.empty(N, dtype=np.bool_)
+    free = np.empty(C, dtype=np.bool_)
+    station_keys = np.empty(S, dtype=np.uint64)
+    for b in range(B):
+        for rnd in range(N + 1):
+            n_waiting = 0
+            for i in range(N):
+                waiting[i] = status[b, i] == WAITING  # returning idle AGVs too
+                n_waiting += waiting[i]
+            room = False
+            for s in range(S):
+                room = room or open_tasks[b, s] < capacity
+            if n_waiting == 0 or not room:
+                break
+            n_free = 0
+            for k in range(C):
+                free[k] = shelf[b, cells[k]] and not requested[b, cells[k]]
+                n_free += free[k]
+            if n_free == 0:
+                break
+            base = _draw_base(seeds[b], episode[b], t[b], station_purpose, rnd)
+            for s in range(S):
+                station_keys[s] = _draw(base, s)
+            station_order = np.argsort(station_keys)  # distinct keys: NumPy's order
+            for j in range(S):
+                st = station_order[j]
+                if open_tasks[b, st] >= capacity or n_waiting == 0 or n_free == 0:
+                    continue
+                sub = rnd * S + j
+                k = _free_draw(_draw_base(seeds[b], episode[b], t[b], shelf_purpose, sub), C,
+                               free)  # fmt: skip
+                a = _free_draw(_draw_base(seeds[b], episode[b], t[b], agent_purpose, sub), N,
+                               waiting)  # fmt: skip
+                requested[b, cells[k]] = True
+                status[b, a] = TO_SHELF
+                target[b, a] = cells[k]
+                station[b, a] = st
+                open_tasks[b, st] += 1
+                _start_leg(tables, False, b, a, t[b], target, pos, leg_start, leg_optimal)
+                waiting[a] = False
+                n_waiting -= 1
+                free[k] = False
+                n_free -= 1
+
+
+@kernel
+def send_idle_home(return_purpose, seeds, episode, t, chargers, is_charger, occupant, pos,
+                   status, target):  # fmt: skip
+    """:func:`agvmarl.sim.tasks.send_idle_home`, env by env: the r-th waiting AGV off a
+    charging cell without a target (lowest index first) draws (sub-draw r) a charging cell
+    ``chargers`` that no AGV stands on (``occupant`` ``(B, cells+1)``) or heads for."""
+    B, N = pos.shape
+    C = chargers.size
+    taken = np.zeros(occupant.shape[1], dtype=np.bool_)  # some AGV's target; reset per env
+    free = np.empty(C, dtype=np.bool_)
+    for b in range(B):
+        rnd = 0
+        for i in range(N):
+            if status[b, i] != WAITING or target[b, i] >= 0 or is_charger[pos[b, i]]:
+                continue
+            if rnd == 0:
+                for j in range(N):
+                    if target[b, j] >= 0:
+                        taken[target[b, j]] = True
+            n_free = 0
+            for k in range(C):
+                free[k] = occupant[b, chargers[k]] < 0 and not taken[chargers[k]]
+                n_free += free[k]
+            base = _draw_base(seeds[b], episode[b], t[b], return_purpose, rnd)
+            if n_free > 0:
+                c = chargers[_free_draw(base, C, free)]
+                target[b, i] = c
+                taken[c] = True
+            rnd += 1
+        if rnd > 0:
+            for j in range(N):
+                if target[b, j] >= 0:
+                    taken[target[b, j]] = False

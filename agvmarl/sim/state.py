@@ -41,6 +41,8 @@ class WarehouseState(Protocol):
     visits: np.ndarray  # (B, cells+1) AGV-steps on the cell this episode
     open_tasks: np.ndarray  # (B, stations) tasks of each station not finished yet
     t: np.ndarray  # (B,) steps of the episode so far
+    episode: np.ndarray  # (B,) episodes since the seeds were set
+    seeds: np.ndarray  # (B,) uint64 seed of each environment (agvmarl.sim.rng)
 
     def random_keys(
         self, purpose: int, shape: tuple[int, ...], sub: int = 0, envs: np.ndarray | None = None

@@ -6,13 +6,17 @@ Each arrow of a leg starts the leg's path-length bookkeeping (``path_optimality`
 
 The functions update the state arrays of a :class:`~agvmarl.sim.state.WarehouseState` (the
 core's) in place, vectorised over environments; the loops are over assignment rounds and
-stations.
+stations. With the compiled kernels (:mod:`agvmarl.sim.kernels`) :func:`advance`,
+:func:`assign` and :func:`send_idle_home` run as their twins in :mod:`agvmarl.sim.jit`,
+env by env (each env's draws are its own, so the order of envs does not matter); the NumPy
+code below is the reference.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from agvmarl.sim import kernels
 from agvmarl.sim.grid import row_offsets
 from agvmarl.sim.rng import Draw
 from agvmarl.sim.state import WarehouseState
@@ -32,6 +36,20 @@ def advance(
     picks for ``pick_steps`` steps after its delivery."""
     if not arrived.any() and not (env.status == PICKING).any():
         return  # nothing below would change (most steps)
+    jit = kernels.compiled()
+    if jit is not None:
+        legs_done = arrived & (
+            (status_before == TO_SHELF) | (status_before == TO_PSE) | (status_before == TO_STORAGE)
+        )
+        if legs_done.any():
+            env.metrics.finish_legs(legs_done, env.t)  # before new legs overwrite their start
+        m = env.metrics
+        jit.advance(status_before, arrived, pick_steps, Draw.STORAGE, env.seeds, env.episode,
+                    env.t, env.grid.storage_cells, env.grid.nearest_pse_table(),
+                    env.grid.path_tables(), env.pos, env.status, env.target, env.loaded,
+                    env.station, env.pick_timer, env.shelf, env.requested, env.reserved,
+                    env.open_tasks, m.leg_start, m.leg_optimal, m.sums["deliveries"])  # fmt: skip
+        return
     flat_shelf, flat_req = env.shelf.reshape(-1), env.requested.reshape(-1)
     here = env.pos + row_offsets(env.num_envs, env.n_cells + 1)
     lift = arrived & (status_before == TO_SHELF)
@@ -104,6 +122,14 @@ def assign(env: WarehouseState) -> None:
     """Stations (in random order) below capacity give random free shelves to random
     waiting AGVs, round after round while both exist (SPEC §2)."""
     cells = env.grid.storage_cells
+    jit = kernels.compiled()
+    if jit is not None:
+        m = env.metrics
+        jit.assign(Draw.STATION, Draw.SHELF, Draw.AGENT, env.seeds, env.episode, env.t, cells,
+                   env.capacity, env.grid.path_tables(), env.pos, env.status, env.target,
+                   env.station, env.shelf, env.requested, env.open_tasks, m.leg_start,
+                   m.leg_optimal)  # fmt: skip
+        return
     S = env.grid.n_stations
     for rnd in range(env.n_agents + 1):
         waiting = env.status == WAITING  # returning idle AGVs can be assigned too
@@ -148,6 +174,11 @@ def send_idle_home(env: WarehouseState) -> None:
     if not need.any():
         return
     C = env.grid.charger_cells
+    jit = kernels.compiled()
+    if jit is not None:
+        jit.send_idle_home(Draw.RETURN, env.seeds, env.episode, env.t, C, env.grid.is_charger,
+                           env.occupancy(), env.pos, env.status, env.target)  # fmt: skip
+        return
     for rnd in range(env.n_agents):
         envs = np.flatnonzero(need.any(axis=1))
         if envs.size == 0:
