@@ -371,10 +371,19 @@ def draw_order(seeds, episode, t, purpose, n_agents):
         base = _draw_base(seeds[b], episode[b], t[b], purpose, 0)
         for k in range(N):
             keys_b[k] = _draw(base, k)
-        idx = np.argsort(keys_b)
+        if N <= 16:  # insertion sort (NumPy's for short rows): no allocation per env
+            for k in range(N):
+                order[b, k] = k
+            for k in range(1, N):
+                j, key = k, keys_b[k]
+                while j > 0 and keys_b[order[b, j - 1]] > key:
+                    order[b, j] = order[b, j - 1]
+                    j -= 1
+                order[b, j] = k
+        else:
+            order[b] = np.argsort(keys_b)
         for k in range(N):
-            order[b, k] = idx[k]
-            rank[b, idx[k]] = k
+            rank[b, order[b, k]] = k
     return order, rank
 
 
