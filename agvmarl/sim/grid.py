@@ -321,12 +321,17 @@ class TargetDistances:
         row = np.where(target < 0, 0, row)
         missing = ~self.ready[row]
         if missing.any():
-            T = self.grid.n_target_slots
-            for r in np.unique(row[missing]).tolist():
-                slot, load = (r - 1) % T, (r - 1) // T
-                self.values[r] = self._fill(int(self.grid.target_cells[slot]), bool(load))
-                self.ready[r] = True
+            fresh = np.unique(row[missing])
+            self._fill_rows(fresh)
+            self.ready[fresh] = True
         self.rows = row
+
+    def _fill_rows(self, rows: np.ndarray) -> None:
+        """Fill the planes ``values[rows]`` (rows of targets, ``(R,)`` int64, distinct)."""
+        T = self.grid.n_target_slots
+        for r in rows.tolist():
+            slot, load = (r - 1) % T, (r - 1) // T
+            self.values[r] = self._fill(int(self.grid.target_cells[slot]), bool(load))
 
     def now(self, pos: np.ndarray) -> np.ndarray:
         """``(B, N)`` distance of each AGV standing on ``pos`` to its target (0 without one)."""
@@ -341,6 +346,16 @@ class TargetDistances:
 
 class ManhattanDistances(TargetDistances):
     """|Δrow| + |Δcol| on every cell of the layout, walls included (SPEC §5)."""
+
+    def _fill_rows(self, rows: np.ndarray) -> None:
+        jit = kernels.compiled()
+        if jit is None:
+            super()._fill_rows(rows)
+            return
+        g = self.grid
+        jit.manhattan_planes(
+            self.values, rows, g.target_cells[rows - 1], g.cols, g.padded_index, g.norm
+        )
 
     def _fill(self, target: int, loaded: bool) -> np.ndarray:
         g = self.grid

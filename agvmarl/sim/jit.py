@@ -309,6 +309,21 @@ def distances_now(values, rows, padded_index, pos):
     return out
 
 
+@kernel
+def manhattan_planes(values, rows, targets, cols, padded_index, norm):
+    """``ManhattanDistances._fill`` of the planes ``values[rows]`` ``(R, padded_cells)``
+    float32 for the target cells ``targets`` ``(R,)``: ``(|Δrow| + |Δcol|) / norm`` on the
+    ``padded_index`` ``(cells+1,)`` of every cell, 1.0 off the grid."""
+    n_cells = padded_index.size - 1
+    for m in range(rows.size):
+        plane = values[rows[m]]
+        plane[:] = 1.0
+        tr, tc = targets[m] // cols, targets[m] % cols
+        for c in range(n_cells):
+            d = abs(c // cols - tr) + abs(c % cols - tc)
+            plane[padded_index[c]] = d / norm  # float64, then rounded once as NumPy does
+
+
 # ---------------------------------------------------------------------- shortest paths
 @kernel
 def shortest_paths(neighbours, through, is_storage, target, loaded, unreachable):

@@ -117,7 +117,9 @@ def test_breadth_first_matches_numpy() -> None:
 
 
 def test_kernel_constants_are_the_simulators() -> None:
-    assert (jit.STOP, jit.PICKING) == (grid.STOP, tasks.PICKING)
+    assert jit.STOP == grid.STOP
+    statuses = (tasks.WAITING, tasks.TO_SHELF, tasks.TO_PSE, tasks.PICKING, tasks.TO_STORAGE)
+    assert (jit.WAITING, jit.TO_SHELF, jit.TO_PSE, jit.PICKING, jit.TO_STORAGE) == statuses
 
 
 def test_kernels_are_chosen_by_name(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -162,3 +164,126 @@ def test_random_keys_match_numpy() -> None:
         with kernels.use("numba"):
             got = rng.keys(seeds, episode, t, rng.Draw.SHELF, shape, sub=9)
         assert got.dtype == expected.dtype and np.array_equal(got, expected)
+
+
+# ---------------------------------------------------------------------- one kernel at a time
+def _mid_episode(layout: str, steps: int, seed: int, **options: object) -> WarehouseBatch:
+    """A batch after ``steps`` random valid steps (NumPy kernels), mid task cycle."""
+    with kernels.use("numpy"):
+        env = WarehouseBatch(layout, num_envs=4, **options)
+        env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        for _ in range(steps):
+            env.step(env.choose(rng.random((4, env.n_agents, 5)), return_masks=False)[0])
+    return env
+
+
+def _state(env: WarehouseBatch) -> list[np.ndarray]:
+    arrays = [getattr(env, name) for name in env._STATE_ARRAYS]
+    arrays += [env.rank, env.metrics.leg_start, env.metrics.leg_optimal]
+    return [np.array(a, copy=True) for a in arrays + list(env.metrics.sums.values())]
+
+
+def _same(a: list[np.ndarray], b: list[np.ndarray]) -> None:
+    assert len(a) == len(b)
+    for k, (x, y) in enumerate(zip(a, b, strict=True)):
+        assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes(), k
+
+
+@pytest.mark.parametrize(
+    "layout, options",
+    [
+        ("small", {}),
+        ("large", {"idle": "return", "pick_steps": 0, "station_capacity": 1}),
+        ("small", {"station_capacity": 1}),
+    ],
+)
+def test_task_cycle_kernels_match_numpy(layout: str, options: dict) -> None:
+    """advance, assign and send_idle_home change the state as their NumPy references do,
+    round after round of AGVs put on their targets: every kind of arrival (lifts,
+    deliveries, storage returns, idle AGVs home), picking ends, new tasks."""
+    import copy
+
+    seen = np.zeros(5, dtype=np.int64)
+    for seed in range(3):
+        env = _mid_episode(layout, 3 + seed, seed, **options)
+        rng = np.random.default_rng(seed)
+        for _ in range(15):
+            status_before = env.status.copy()
+            arrived = (env.target >= 0) & (rng.random(env.pos.shape) < 0.5)
+            np.add.at(seen, status_before[arrived], 1)
+            env.pos = np.where(arrived, env.target, env.pos)  # may share cells: no matter
+            env.t += 1
+            twins = [copy.deepcopy(env), copy.deepcopy(env)]
+            for backend, twin in zip(("numpy", "numba"), twins, strict=True):
+                with kernels.use(backend):
+                    twin.occupancy()
+                    tasks.advance(twin, status_before, arrived, twin.config.pick_steps)
+                    tasks.assign(twin)
+                    if twin.config.idle == "return":
+                        tasks.send_idle_home(twin)
+            _same(_state(twins[0]), _state(twins[1]))
+            env = twins[0]
+    assert seen[[tasks.TO_SHELF, tasks.TO_PSE, tasks.TO_STORAGE]].min() > 0, seen
+    if options.get("idle") == "return":
+        assert seen[tasks.WAITING] > 0, seen
+
+
+def test_shortest_paths_and_manhattan_planes_match_numpy() -> None:
+    lay = generate_layout(**GENERATED)
+    targets = np.concatenate([lay.storage_cells[:5], lay.pse_cells, lay.charger_cells[:3]])
+    for backend in ("numpy", "numba"):
+        with kernels.use(backend):
+            g = grid.Grid(lay, 5)
+            paths = [g._compute_paths(int(c), li) for c in targets for li in (0, 1)]
+            table = grid.ManhattanDistances(g)
+            table.update(targets[None, :], np.zeros((1, targets.size), dtype=bool))
+            if backend == "numpy":
+                expected = paths, table.values.copy()
+    for a, b in zip(expected[0], paths, strict=True):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    assert expected[1].tobytes() == table.values.tobytes()
+
+
+def test_draw_order_matches_numpy_argsort() -> None:
+    from agvmarl.sim import rng
+
+    seeds = np.arange(5, dtype=np.uint64) * np.uint64(977)
+    episode, t = np.arange(5), np.arange(5) * 31
+    for n in (1, 2, 14, 16, 17, 300):
+        keys = rng.keys(seeds, episode, t, rng.Draw.ORDER, (n,))
+        order, rank = jit.draw_order(seeds, episode, t, rng.Draw.ORDER, n)
+        assert np.array_equal(order, np.argsort(keys, axis=1))
+        assert np.array_equal(rank, np.argsort(order, axis=1))
+
+
+def test_collisions_occupancy_visits_and_distances_match_numpy() -> None:
+    from agvmarl.sim.metrics import count_collisions
+
+    rng = np.random.default_rng(0)
+    env = _mid_episode("small", 10, 1)
+    B, N = env.pos.shape
+    cells = env.n_cells + 1
+    for _ in range(20):
+        old = env.pos
+        # Random moves onto neighbours, some shared cells and swaps, some impassable cells.
+        new = env.neighbours[old, rng.integers(0, 5, (B, N))]
+        new[:, 1] = np.where(rng.random(B) < 0.3, new[:, 0], new[:, 1])
+        new[:, 2], new[:, 3] = np.where(
+            rng.random(B) < 0.3, (old[:, 3], old[:, 2]), (new[:, 2], new[:, 3])
+        )
+        loaded = rng.random((B, N)) < 0.5
+        under = rng.random((B, N)) < 0.5
+        got = []
+        for backend in ("numpy", "numba"):
+            twin = __import__("copy").deepcopy(env)
+            with kernels.use(backend):
+                occ = twin.occupancy().copy()
+                twin.pos = new
+                occ_new = twin.occupancy().copy()
+                twin._count_visits()
+                now = twin.distances["manhattan"].now(new)
+                hits = count_collisions(occ, old, new, loaded, under, twin.passable)
+            got.append([occ, occ_new, twin.visits, now, hits])
+        _same(*got)
+        assert got[0][1].shape == (B, cells)
