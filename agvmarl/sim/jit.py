@@ -144,45 +144,48 @@ def sequential(mode, cand_table, passable, shelf, pos, heading, loaded, status, 
 
 # ---------------------------------------------------------------------- observations
 @kernel
-def gather_views(src, heading, pos, loaded, rows, window_row, window_col, n_env_planes, S, v,
-                 p, out):  # fmt: skip
-    """``out`` ``(B, N, 2, v, v)`` float32: the window rows of ``LocalView.__call__``
-    from the flat plane buffer ``src``; the AGV's own cell of channel 0 is 1."""
+def gather_views(stand, values, heading, pos, loaded, rows, corner, steps, SS, v, p, out):
+    """``out`` ``(B, N, 2, v, v)`` float32: ``LocalView.__call__`` read from unrotated
+    planes of ``SS`` floats. Channel 0 from env ``b``'s heading-N "could stand here" plane
+    (unloaded / loaded) in the flat ``stand`` (``LocalView._src``, 8 planes per env), its
+    own cell 1; channel 1 from the AGV's row of the distance table, the flat ``values``.
+    The window of heading ``h`` on cell ``c`` starts at ``corner[h, c]`` and walks
+    ``steps[h]`` = (next row, next column): the rows of the plane rotated by ``h``."""
     B, N = pos.shape
-    SS = S * S
     for b in range(B):
         for n in range(N):
             h = heading[b, n]
-            c = pos[b, n]
-            corner = window_row[h, c] * S + window_col[h, c]
-            base0 = (b * 8 + (4 if loaded[b, n] else 0) + h) * SS + corner
-            base1 = (n_env_planes + rows[b, n] * 4 + h) * SS + corner
+            start = corner[h, pos[b, n]]
+            step_r, step_x = steps[h, 0], steps[h, 1]
+            o0 = (b * 8 + (4 if loaded[b, n] else 0)) * SS + start
+            o1 = rows[b, n] * SS + start
             for r in range(v):
-                o0 = base0 + r * S
-                o1 = base1 + r * S
                 for x in range(v):
-                    out[b, n, 0, r, x] = src[o0 + x]
-                    out[b, n, 1, r, x] = src[o1 + x]
+                    d = r * step_r + x * step_x
+                    out[b, n, 0, r, x] = stand[o0 + d]
+                    out[b, n, 1, r, x] = values[o1 + d]
             out[b, n, 0, p, p] = 1.0
     return out
 
 
 @kernel
 def paint_moves(src, plane_offsets, env_stride, passable, shelf, envs, old, new):
-    """``LocalView.moved``: cells ``old`` are restored (passable; loaded planes also no
-    resting shelf), then cells ``new`` hold an AGV (0 in all 8 planes of their env)."""
+    """``LocalView.moved`` on the planes ``plane_offsets`` ``(cells+1, 2K)`` (K unloaded,
+    then K loaded planes of each cell): cells ``old`` are restored (passable; loaded planes
+    also no resting shelf), then cells ``new`` hold an AGV (0 in all planes of their env)."""
+    K = plane_offsets.shape[1] // 2
     for m in range(envs.size):
         e, c = envs[m], old[m]
         base = e * env_stride
         free = np.float32(1.0) if passable[c] else np.float32(0.0)
         free_loaded = free if not shelf[e, c] else np.float32(0.0)
-        for k in range(4):
+        for k in range(K):
             src[base + plane_offsets[c, k]] = free
-            src[base + plane_offsets[c, k + 4]] = free_loaded
+            src[base + plane_offsets[c, k + K]] = free_loaded
     for m in range(envs.size):
         base = envs[m] * env_stride
         c = new[m]
-        for k in range(8):
+        for k in range(2 * K):
             src[base + plane_offsets[c, k]] = 0.0
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from types import ModuleType
 from typing import ClassVar
 
 import numpy as np
@@ -80,6 +81,12 @@ class LocalView(Observation):
     0 from the env's "could stand here" plane (unloaded / loaded variant, kept current as
     AGVs move), channel 1 from the target's plane of the distance table, rotated on first
     use. These planes are views of one buffer, ``_src``.
+
+    The compiled kernels read the views from the unrotated planes instead (heading N, the
+    first of the 4, and the distance table's own ``values``), walking each window in the
+    heading's direction: a move repaints 2 planes, not 8, and no distance plane is rotated.
+    The other headings' planes are then stale until the NumPy code next needs them
+    (``_stale``; :meth:`_rotate` rebuilds them).
     """
 
     channels = 2
@@ -105,6 +112,17 @@ class LocalView(Observation):
         self._plane_offsets = plane_ids * grid.padded_cells + np.concatenate(
             [rot_index.T, rot_index.T], axis=1
         )
+        # The compiled kernels' unrotated reading: the unloaded and loaded heading-N planes
+        # of a cell (cells+1, 2), and where each cell's window starts in the unrotated grid
+        # (4, cells+1) with the steps from row to row and column to column per heading.
+        self._upright_offsets = np.ascontiguousarray(self._plane_offsets[:, ::4])
+        wr, wc = self._window_row, self._window_col
+        self._upright_corner = np.stack(
+            [wr[0] * S + wc[0], wc[1] * S + S - 1 - wr[1],
+             (S - 1 - wr[2]) * S + S - 1 - wc[2], (S - 1 - wc[3]) * S + wr[3]]
+        )  # fmt: skip
+        self._upright_steps = np.array([[S, 1], [-1, S], [-S, -1], [1, -S]], dtype=np.int64)
+        self._stale = False  # heading E, S, W planes behind heading N's (compiled moves)
         # One source array for the gathers, (B*8 + rows*4, S, S) planes: first each env's 8
         # planes, then the distance table's rows, each rotated for the 4 headings.
         self._src = np.zeros((B * 8 + distances.n_rows * 4, S, S), dtype=np.float32)
@@ -173,7 +191,14 @@ class LocalView(Observation):
         values[:, 4:] = (free & ~resting)[:, None]
         flat[index] = values
 
+    def _rotate(self) -> None:
+        """Rebuild the heading E, S, W "could stand here" planes from heading N's."""
+        for h in range(1, 4):
+            self._stand[:, :, h] = np.rot90(self._stand[:, :, 0], k=h, axes=(-2, -1))
+        self._stale = False
+
     def reset(self, env: WarehouseState) -> None:
+        self._stale = False
         S = self.grid.padded_side
         for h in range(4):
             self._stand[:, :, h] = np.rot90(self.grid.padded_passable.reshape(S, S), k=h)
@@ -189,7 +214,7 @@ class LocalView(Observation):
         if jit is not None:
             jit.paint_moves(
                 self._src.reshape(-1),
-                self._plane_offsets,
+                self._upright_offsets,
                 8 * self.grid.padded_cells,
                 self.grid.passable,
                 env.shelf,
@@ -197,7 +222,10 @@ class LocalView(Observation):
                 old,
                 new,
             )
+            self._stale = True
             return
+        if self._stale:
+            self._rotate()
         self._paint(env.shelf, envs, old, occupied=False)
         self._paint(env.shelf, envs, new, occupied=True)
 
@@ -205,6 +233,11 @@ class LocalView(Observation):
         B, N = env.pos.shape
         v, p, S = self.view_size, self.grid.pad, self.grid.padded_side
         heading, pos, rows = env.heading, env.pos, self.distances.rows
+        jit = kernels.compiled()
+        if jit is not None:
+            return self._compiled_views(jit, env, out)
+        if self._stale:
+            self._rotate()
         missing = ~self._rot_ready[rows]
         if missing.any():
             for row in np.unique(rows[missing]):
@@ -212,35 +245,6 @@ class LocalView(Observation):
                 for h in range(4):
                     self._dist_rot[row, h] = np.rot90(plane, k=h)
                 self._rot_ready[row] = True
-        jit = kernels.compiled()
-        if jit is not None:
-            shape = (B, N, 2, v, v)
-            direct = (
-                out is not None
-                and out.shape == shape
-                and out.dtype == np.float32
-                and out.flags.c_contiguous
-            )
-            into = out if direct and out is not None else np.empty(shape, dtype=np.float32)
-            jit.gather_views(
-                self._src.reshape(-1),
-                heading,
-                pos,
-                env.loaded,
-                rows,
-                self._window_row,
-                self._window_col,
-                B * 8,
-                S,
-                v,
-                p,
-                into,
-            )
-            if out is None or direct:
-                return into
-            assert out is not None
-            out[...] = into
-            return out
         planes = np.empty((B, N, 2), dtype=np.int64)
         planes[..., 0] = self._env_index * 8 + env.loaded * 4 + heading
         planes[..., 1] = (B * 8) + rows * 4 + heading
@@ -252,6 +256,39 @@ class LocalView(Observation):
         else:
             out[...] = gathered
         out[:, :, 0, p, p] = 1.0  # the AGV's own cell
+        return out
+
+    def _compiled_views(
+        self, jit: ModuleType, env: WarehouseState, out: np.ndarray | None
+    ) -> np.ndarray:
+        """:meth:`__call__` by :func:`agvmarl.sim.jit.gather_views` (unrotated planes)."""
+        B, N = env.pos.shape
+        v = self.view_size
+        shape = (B, N, 2, v, v)
+        direct = (
+            out is not None
+            and out.shape == shape
+            and out.dtype == np.float32
+            and out.flags.c_contiguous
+        )
+        into = out if direct and out is not None else np.empty(shape, dtype=np.float32)
+        jit.gather_views(
+            self._src.reshape(-1),
+            self.distances.values.reshape(-1),
+            env.heading,
+            env.pos,
+            env.loaded,
+            self.distances.rows,
+            self._upright_corner,
+            self._upright_steps,
+            self.grid.padded_cells,
+            v,
+            self.grid.pad,
+            into,
+        )
+        if out is None or direct:
+            return into
+        out[...] = into
         return out
 
 

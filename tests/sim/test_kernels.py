@@ -287,3 +287,20 @@ def test_collisions_occupancy_visits_and_distances_match_numpy() -> None:
             got.append([occ, occ_new, twin.visits, now, hits])
         _same(*got)
         assert got[0][1].shape == (B, cells)
+
+
+def test_kernels_can_change_mid_episode() -> None:
+    """The compiled moves repaint only heading N's planes; NumPy code after them (and
+    compiled code after NumPy moves) still sees the same observations."""
+    rng = np.random.default_rng(2)
+    env = WarehouseBatch("small", num_envs=2, observation="shortest")
+    env.reset(seed=3)
+    for k in range(24):
+        backend = ("numba", "numpy", "numba", "numba", "numpy", "numpy")[k % 6]
+        with kernels.use(backend):
+            env.step(env.choose(rng.random((2, env.n_agents, 5)), return_masks=False)[0])
+        with kernels.use("numpy"):
+            expected = env.observations()
+        with kernels.use("numba"):
+            got = env.observations()
+        assert expected.tobytes() == got.tobytes(), k
