@@ -289,10 +289,14 @@ class TargetDistances:
     ``1 + slot`` (``+ n_target_slots`` for a loaded AGV when the distance depends on the load)
     is a target's. ``rows`` ``(B, N)`` holds each AGV's row, set by :meth:`update`.
 
-    Subclasses say how far a cell is (:meth:`_fill`); :data:`DISTANCES` names them.
+    Subclasses say how far a cell is (:meth:`_fill`); :data:`DISTANCES` names them. A
+    measure the compiled kernels compute from the cells themselves (``on_the_fly``) fills no
+    plane while they run: :meth:`fill` makes the rows ready when NumPy code reads them.
     """
 
     by_load: ClassVar[bool] = False  # the distance differs for loaded and unloaded AGVs
+    # The compiled kernels compute it (Manhattan: |Δrow| + |Δcol|) instead of reading planes.
+    on_the_fly: ClassVar[bool] = False
 
     def __init__(self, grid: Grid) -> None:
         self.grid = grid
@@ -318,27 +322,34 @@ class TargetDistances:
         row = 1 + self.grid.target_slot[target]
         if self.by_load:
             row = row + loaded.astype(np.int64) * self.grid.n_target_slots
-        row = np.where(target < 0, 0, row)
-        missing = ~self.ready[row]
-        if missing.any():
-            fresh = np.unique(row[missing])
-            self._fill_rows(fresh)
-            self.ready[fresh] = True
-        self.rows = row
+        self.rows = np.where(target < 0, 0, row)
+        if not (self.on_the_fly and kernels.compiled() is not None):
+            self.fill()
 
-    def _fill_rows(self, rows: np.ndarray) -> None:
-        """Fill the planes ``values[rows]`` (rows of targets, ``(R,)`` int64, distinct)."""
-        T = self.grid.n_target_slots
-        for r in rows.tolist():
-            slot, load = (r - 1) % T, (r - 1) // T
-            self.values[r] = self._fill(int(self.grid.target_cells[slot]), bool(load))
+    def fill(self) -> None:
+        """Make the planes of the current ``rows`` ready (fill those used for the first
+        time)."""
+        missing = ~self.ready[self.rows]
+        if missing.any():
+            T = self.grid.n_target_slots
+            for r in np.unique(self.rows[missing]).tolist():
+                slot, load = (r - 1) % T, (r - 1) // T
+                self.values[r] = self._fill(int(self.grid.target_cells[slot]), bool(load))
+                self.ready[r] = True
 
     def now(self, pos: np.ndarray) -> np.ndarray:
         """``(B, N)`` distance of each AGV standing on ``pos`` to its target (0 without one)."""
+        g = self.grid
         jit = kernels.compiled()
+        if jit is not None and self.on_the_fly:
+            shape = (g.rows, g.cols)
+            return jit.manhattan_now(
+                self.rows, g.target_cells, pos, g.padded_index, g.padded_side, g.pad, shape, g.norm
+            )
         if jit is not None:
-            return jit.distances_now(self.values, self.rows, self.grid.padded_index, pos)
-        return self.values[self.rows, self.grid.padded_index[pos]]
+            return jit.distances_now(self.values, self.rows, g.padded_index, pos)
+        self.fill()  # the compiled kernels may have skipped it
+        return self.values[self.rows, g.padded_index[pos]]
 
     def _fill(self, target: int, loaded: bool) -> np.ndarray:
         raise NotImplementedError
@@ -347,15 +358,7 @@ class TargetDistances:
 class ManhattanDistances(TargetDistances):
     """|Δrow| + |Δcol| on every cell of the layout, walls included (SPEC §5)."""
 
-    def _fill_rows(self, rows: np.ndarray) -> None:
-        jit = kernels.compiled()
-        if jit is None:
-            super()._fill_rows(rows)
-            return
-        g = self.grid
-        jit.manhattan_planes(
-            self.values, rows, g.target_cells[rows - 1], g.cols, g.padded_index, g.norm
-        )
+    on_the_fly = True
 
     def _fill(self, target: int, loaded: bool) -> np.ndarray:
         g = self.grid

@@ -238,6 +238,7 @@ class LocalView(Observation):
             return self._compiled_views(jit, env, out)
         if self._stale:
             self._rotate()
+        self.distances.fill()  # the compiled kernels may have skipped it
         missing = ~self._rot_ready[rows]
         if missing.any():
             for row in np.unique(rows[missing]):
@@ -272,16 +273,21 @@ class LocalView(Observation):
             and out.flags.c_contiguous
         )
         into = out if direct and out is not None else np.empty(shape, dtype=np.float32)
+        g = self.grid
         jit.gather_views(
             self._src.reshape(-1),
             self.distances.values.reshape(-1),
+            self.distances.on_the_fly,
+            g.target_cells,
+            (g.rows, g.cols),
+            g.norm,
             env.heading,
             env.pos,
             env.loaded,
             self.distances.rows,
             self._upright_corner,
             self._upright_steps,
-            self.grid.padded_cells,
+            g.padded_side,
             v,
             self.grid.pad,
             into,

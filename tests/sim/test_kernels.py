@@ -229,20 +229,27 @@ def test_task_cycle_kernels_match_numpy(layout: str, options: dict) -> None:
         assert seen[tasks.WAITING] > 0, seen
 
 
-def test_shortest_paths_and_manhattan_planes_match_numpy() -> None:
+def test_shortest_paths_and_manhattan_distances_match_numpy() -> None:
+    """The compiled shortest paths equal the NumPy ones; the Manhattan distances the
+    kernels compute equal the planes NumPy fills, on every cell for every target."""
     lay = generate_layout(**GENERATED)
     targets = np.concatenate([lay.storage_cells[:5], lay.pse_cells, lay.charger_cells[:3]])
+    found = {}
     for backend in ("numpy", "numba"):
         with kernels.use(backend):
             g = grid.Grid(lay, 5)
-            paths = [g._compute_paths(int(c), li) for c in targets for li in (0, 1)]
-            table = grid.ManhattanDistances(g)
-            table.update(targets[None, :], np.zeros((1, targets.size), dtype=bool))
-            if backend == "numpy":
-                expected = paths, table.values.copy()
-    for a, b in zip(expected[0], paths, strict=True):
+            found[backend] = [g._compute_paths(int(c), li) for c in targets for li in (0, 1)]
+    for a, b in zip(found["numpy"], found["numba"], strict=True):
         assert a.dtype == b.dtype and np.array_equal(a, b)
-    assert expected[1].tobytes() == table.values.tobytes()
+    table = grid.ManhattanDistances(g)
+    cells = np.arange(g.n_cells)
+    target = np.repeat(targets[:, None], cells.size, axis=1)  # (targets, cells)
+    with kernels.use("numpy"):
+        table.update(target, np.zeros(target.shape, dtype=bool))
+        expected = table.now(np.broadcast_to(cells, target.shape))
+    with kernels.use("numba"):
+        got = table.now(np.ascontiguousarray(np.broadcast_to(cells, target.shape)))
+    assert got.dtype == expected.dtype and got.tobytes() == expected.tobytes()
 
 
 def test_draw_order_matches_numpy_argsort() -> None:
