@@ -289,13 +289,14 @@ class TargetDistances:
     ``1 + slot`` (``+ n_target_slots`` for a loaded AGV when the distance depends on the load)
     is a target's. ``rows`` ``(B, N)`` holds each AGV's row, set by :meth:`update`.
 
-    Subclasses say how far a cell is (:meth:`_fill`); :data:`DISTANCES` names them. A
-    measure the compiled kernels compute from the cells themselves (``on_the_fly``) fills no
-    plane while they run: :meth:`fill` makes the rows ready when NumPy code reads them.
+    Subclasses say how far a cell is (:meth:`_fill`); :data:`DISTANCES` names them. Where
+    the compiled kernels compute the distance of an AGV's own cell (``on_the_fly``), a step
+    fills no plane: the observation fills the planes it reads (:meth:`fill`), so a warehouse
+    that is never observed (planners) never fills one.
     """
 
     by_load: ClassVar[bool] = False  # the distance differs for loaded and unloaded AGVs
-    # The compiled kernels compute it (Manhattan: |Δrow| + |Δcol|) instead of reading planes.
+    # The compiled kernels compute now() (Manhattan: |Δrow| + |Δcol|) instead of reading it.
     on_the_fly: ClassVar[bool] = False
 
     def __init__(self, grid: Grid) -> None:
@@ -331,11 +332,16 @@ class TargetDistances:
         time)."""
         missing = ~self.ready[self.rows]
         if missing.any():
-            T = self.grid.n_target_slots
-            for r in np.unique(self.rows[missing]).tolist():
-                slot, load = (r - 1) % T, (r - 1) // T
-                self.values[r] = self._fill(int(self.grid.target_cells[slot]), bool(load))
-                self.ready[r] = True
+            fresh = np.unique(self.rows[missing])
+            self._fill_rows(fresh)
+            self.ready[fresh] = True
+
+    def _fill_rows(self, rows: np.ndarray) -> None:
+        """Fill the planes ``values[rows]`` (``(R,)`` distinct rows of targets)."""
+        T = self.grid.n_target_slots
+        for r in rows.tolist():
+            slot, load = (r - 1) % T, (r - 1) // T
+            self.values[r] = self._fill(int(self.grid.target_cells[slot]), bool(load))
 
     def now(self, pos: np.ndarray) -> np.ndarray:
         """``(B, N)`` distance of each AGV standing on ``pos`` to its target (0 without one)."""
@@ -344,8 +350,9 @@ class TargetDistances:
         if jit is not None and self.on_the_fly:
             shape = (g.rows, g.cols)
             return jit.manhattan_now(
-                self.rows, g.target_cells, pos, g.padded_index, g.padded_side, g.pad, shape, g.norm
-            )
+                self.rows, g.target_cells, pos, g.padded_index, g.padded_side, g.pad, shape,
+                self.step_values(),
+            )  # fmt: skip
         if jit is not None:
             return jit.distances_now(self.values, self.rows, g.padded_index, pos)
         self.fill()  # the compiled kernels may have skipped it
@@ -359,6 +366,26 @@ class ManhattanDistances(TargetDistances):
     """|Δrow| + |Δcol| on every cell of the layout, walls included (SPEC §5)."""
 
     on_the_fly = True
+
+    def _fill_rows(self, rows: np.ndarray) -> None:
+        jit = kernels.compiled()
+        if jit is None:
+            super()._fill_rows(rows)
+            return
+        g = self.grid
+        targets = g.target_cells[rows - 1]
+        shape = (g.rows, g.cols)
+        jit.manhattan_planes(
+            self.values, rows, targets, g.padded_side, g.pad, shape, self.step_values(),
+        )  # fmt: skip
+
+    def step_values(self) -> np.ndarray:
+        """``(rows + cols - 1,)`` float32: the value a plane holds ``d`` steps from its
+        target, ``d / norm`` rounded once (what the compiled kernels look up)."""
+        if getattr(self, "_step_values", None) is None:
+            g = self.grid
+            self._step_values = (np.arange(g.rows + g.cols - 1) / g.norm).astype(np.float32)
+        return self._step_values
 
     def _fill(self, target: int, loaded: bool) -> np.ndarray:
         g = self.grid

@@ -144,43 +144,27 @@ def sequential(mode, cand_table, passable, shelf, pos, heading, loaded, status, 
 
 # ---------------------------------------------------------------------- observations
 @kernel
-def gather_views(stand, values, manhattan, target_cells, shape, norm, heading, pos, loaded,
-                 rows, corner, steps, S, v, p, out):  # fmt: skip
+def gather_views(stand, values, heading, pos, loaded, rows, corner, steps, SS, v, p, out):
     """``out`` ``(B, N, 2, v, v)`` float32: ``LocalView.__call__`` read from unrotated
-    planes of ``S * S`` floats (the padded grid, the layout of ``shape`` (rows, cols) at
-    ``(p, p)``). Channel 0 from env ``b``'s heading-N "could stand here" plane (unloaded /
-    loaded) in the flat ``stand`` (``LocalView._src``, 8 planes per env), its own cell 1.
-    Channel 1 from the AGV's row of the distance table, the flat ``values``, or, if
-    ``manhattan``, computed as that plane holds it (``target_cells[row - 1]`` the target,
-    1.0 off the grid, 0 for row 0). The window of heading ``h`` on cell ``c`` starts at
-    ``corner[h, c]`` and walks ``steps[h]`` = (next row, next column) in flat cells: the
-    rows of the plane rotated by ``h``."""
+    planes of ``SS`` floats. Channel 0 from env ``b``'s heading-N "could stand here" plane
+    (unloaded / loaded) in the flat ``stand`` (``LocalView._src``, 8 planes per env), its
+    own cell 1; channel 1 from the AGV's row of the distance table, the flat ``values``.
+    The window of heading ``h`` on cell ``c`` starts at ``corner[h, c]`` and walks
+    ``steps[h]`` = (next row, next column) in flat cells: the rows of the plane rotated by
+    ``h``."""
     B, N = pos.shape
-    SS = S * S
-    H, W = shape
     for b in range(B):
         for n in range(N):
             h = heading[b, n]
             start = corner[h, pos[b, n]]
             step_r, step_x = steps[h, 0], steps[h, 1]
             o0 = (b * 8 + (4 if loaded[b, n] else 0)) * SS + start
-            row = rows[b, n]
+            o1 = rows[b, n] * SS + start
             for r in range(v):
                 for x in range(v):
-                    out[b, n, 0, r, x] = stand[o0 + r * step_r + x * step_x]
-            if not manhattan:
-                o1 = row * SS + start
-                for r in range(v):
-                    for x in range(v):
-                        out[b, n, 1, r, x] = values[o1 + r * step_r + x * step_x]
-            elif row == 0:
-                out[b, n, 1] = 0.0
-            else:
-                target = target_cells[row - 1]
-                for r in range(v):
-                    for x in range(v):
-                        q = start + r * step_r + x * step_x  # padded cell
-                        out[b, n, 1, r, x] = _manhattan(q, target, S, p, H, W, norm)
+                    d = r * step_r + x * step_x
+                    out[b, n, 0, r, x] = stand[o0 + d]
+                    out[b, n, 1, r, x] = values[o1 + d]
             out[b, n, 0, p, p] = 1.0
     return out
 
@@ -330,18 +314,31 @@ def distances_now(values, rows, padded_index, pos):
 
 
 @kernel
-def _manhattan(q, target, S, p, H, W, norm):
-    """What ``ManhattanDistances``' plane for ``target`` holds on padded cell ``q`` (the
-    layout of ``H x W`` cells at ``(p, p)`` of a grid ``S`` wide): ``(|Δrow| + |Δcol|) /
-    norm`` in float64 (the plane rounds it once to float32), 1.0 off the grid."""
-    r, c = q // S - p, q % S - p
+def _manhattan(r, c, tr, tc, H, W, steps):
+    """What ``ManhattanDistances``' plane for the target at row ``tr``, column ``tc`` holds
+    on the cell at row ``r``, column ``c`` of the layout (``H x W`` cells; anything else is
+    off the grid: 1.0): ``steps[|Δrow| + |Δcol|]``, ``steps`` ``(H + W - 1,)`` float32 the
+    plane's values of 0, 1, … steps (:meth:`agvmarl.sim.grid.ManhattanDistances.step_values`)."""
     if 0 <= r < H and 0 <= c < W:
-        return (abs(r - target // W) + abs(c - target % W)) / norm
-    return 1.0
+        return steps[abs(r - tr) + abs(c - tc)]
+    return np.float32(1.0)
 
 
 @kernel
-def manhattan_now(rows, target_cells, pos, padded_index, S, p, shape, norm):
+def manhattan_planes(values, rows, targets, S, p, shape, steps):
+    """``ManhattanDistances._fill`` of the planes ``values[rows]`` ``(R, S * S)`` float32
+    for the target cells ``targets`` ``(R,)``: :func:`_manhattan` on every padded cell."""
+    H, W = shape
+    for m in range(rows.size):
+        plane = values[rows[m]]
+        tr, tc = targets[m] // W, targets[m] % W
+        for r in range(S):
+            for c in range(S):
+                plane[r * S + c] = _manhattan(r - p, c - p, tr, tc, H, W, steps)
+
+
+@kernel
+def manhattan_now(rows, target_cells, pos, padded_index, S, p, shape, steps):
     """``ManhattanDistances.now`` computed, not read: ``(B, N)`` float32, 0 for row 0
     (:func:`gather_views` for the arguments)."""
     B, N = pos.shape
@@ -351,8 +348,9 @@ def manhattan_now(rows, target_cells, pos, padded_index, S, p, shape, norm):
         for i in range(N):
             row = rows[b, i]
             if row > 0:
-                q = padded_index[pos[b, i]]
-                out[b, i] = _manhattan(q, target_cells[row - 1], S, p, H, W, norm)
+                q, target = padded_index[pos[b, i]], target_cells[row - 1]
+                r, c, tr, tc = q // S - p, q % S - p, target // W, target % W
+                out[b, i] = _manhattan(r, c, tr, tc, H, W, steps)
     return out
 
 

@@ -238,7 +238,7 @@ class LocalView(Observation):
             return self._compiled_views(jit, env, out)
         if self._stale:
             self._rotate()
-        self.distances.fill()  # the compiled kernels may have skipped it
+        self.distances.fill()  # the compiled step may have left new targets' planes empty
         missing = ~self._rot_ready[rows]
         if missing.any():
             for row in np.unique(rows[missing]):
@@ -273,21 +273,17 @@ class LocalView(Observation):
             and out.flags.c_contiguous
         )
         into = out if direct and out is not None else np.empty(shape, dtype=np.float32)
-        g = self.grid
+        self.distances.fill()  # the compiled step may have left new targets' planes empty
         jit.gather_views(
             self._src.reshape(-1),
             self.distances.values.reshape(-1),
-            self.distances.on_the_fly,
-            g.target_cells,
-            (g.rows, g.cols),
-            g.norm,
             env.heading,
             env.pos,
             env.loaded,
             self.distances.rows,
             self._upright_corner,
             self._upright_steps,
-            g.padded_side,
+            self.grid.padded_cells,
             v,
             self.grid.pad,
             into,

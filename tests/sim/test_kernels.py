@@ -241,15 +241,19 @@ def test_shortest_paths_and_manhattan_distances_match_numpy() -> None:
             found[backend] = [g._compute_paths(int(c), li) for c in targets for li in (0, 1)]
     for a, b in zip(found["numpy"], found["numba"], strict=True):
         assert a.dtype == b.dtype and np.array_equal(a, b)
-    table = grid.ManhattanDistances(g)
-    cells = np.arange(g.n_cells)
-    target = np.repeat(targets[:, None], cells.size, axis=1)  # (targets, cells)
-    with kernels.use("numpy"):
-        table.update(target, np.zeros(target.shape, dtype=bool))
-        expected = table.now(np.broadcast_to(cells, target.shape))
-    with kernels.use("numba"):
-        got = table.now(np.ascontiguousarray(np.broadcast_to(cells, target.shape)))
-    assert got.dtype == expected.dtype and got.tobytes() == expected.tobytes()
+    cells = np.arange(g.n_cells + 1)  # the sentinel too
+    target = np.repeat(targets[:, None], cells.size, axis=1)  # (targets, cells+1)
+    where = np.ascontiguousarray(np.broadcast_to(cells, target.shape))
+    now, planes = [], []
+    for backend in ("numpy", "numba"):
+        with kernels.use(backend):
+            table = grid.ManhattanDistances(g)
+            table.update(target, np.zeros(target.shape, dtype=bool))
+            now.append(table.now(where))
+            table.fill()  # the planes an observation reads (compiled: filled by a kernel)
+            planes.append(table.values)
+    _same(now, now[::-1])
+    _same(planes, planes[::-1])
 
 
 def test_draw_order_matches_numpy_argsort() -> None:
