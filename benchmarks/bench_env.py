@@ -4,8 +4,9 @@ Runs on one core (pinned), for the built-in layouts: the batched core with B in 
 1024}, the PettingZoo parallel env (one warehouse, dict API), and, if installed
 (``pip install -e .[bench]``), the RWARE 2.0 warehouse in the same run for the ratio; then
 one generated 100 x 100 warehouse with 500 AGVs as a single environment (its build time
-too: the first build of the process, which includes loading the compiled kernels, and the
-best of three later ones), against RWARE's medium 14-agent map.
+too: in a fresh process, split into the imports, Numba's start, the layout's generation, the
+first build, first observations and first step; and the best of three later builds),
+against RWARE's medium 14-agent map.
 
     python benchmarks/bench_env.py [--seconds 2] [--repeats 3] [--big] [--json out.json]
 
@@ -59,38 +60,55 @@ def bench_core(layout: str, num_envs: int, seconds: float, repeats: int) -> floa
 
 
 def bench_big(seconds: float, repeats: int) -> dict[str, float]:
-    """The 100 x 100 warehouse with 500 AGVs: build times (s) and agent-steps/s. The fresh
-    process's time is the import of the simulator and the first build (Numba loading its
-    cached kernels included); the others are later builds in this process."""
+    """The 100 x 100 warehouse with 500 AGVs: build times (s) and agent-steps/s. A fresh
+    process times, one after the other: importing the simulator, Numba's start (importing
+    it, its one-time set-up on the first compiled call, one cached kernel loaded),
+    generating the layout, the first build (the other cached kernels it calls loaded), the
+    first observations and the first step; the others are later builds in this process."""
     fresh = subprocess.run(
         [sys.executable, "-c", _FRESH_BUILD, json.dumps(BIG)],
         capture_output=True,
         text=True,
         check=True,
     ).stdout.split()
+    parts = dict(zip(_FRESH_PARTS, (float(x) for x in fresh), strict=True))
     builds = []
     for _ in range(4):
         start = time.perf_counter()
         env = WarehouseBatch(generate_layout(**BIG), num_envs=1)
         builds.append(time.perf_counter() - start)
     return {
-        "big/fresh-process-import-and-build-s": float(fresh[0]),
-        "big/fresh-process-build-s": float(fresh[1]),
+        **{f"big/fresh-process-{name}-s": value for name, value in parts.items()},
+        "big/fresh-process-import-and-build-s": sum(
+            parts[k] for k in ("import", "numba-start", "generate", "build")
+        ),
         "big/build-first-s": builds[0],
         "big/build-s": min(builds[1:]),
         "big/core-B1": _run_core(env, seconds, repeats),
     }
 
 
+_FRESH_PARTS = ("import", "numba-start", "generate", "build", "first-observations", "first-step")
 _FRESH_BUILD = """
 import json, sys, time
-start = time.perf_counter()
+t = [time.perf_counter()]
+import numpy as np
+from agvmarl.sim import grid, kernels
 from agvmarl.sim.core import WarehouseBatch
 from agvmarl.sim.layout import generate_layout
-built = time.perf_counter()
-WarehouseBatch(generate_layout(**json.loads(sys.argv[1])), num_envs=1)
-end = time.perf_counter()
-print(end - start, end - built)
+t.append(time.perf_counter())
+if kernels.compiled() is not None:  # Numba's start: a one-cell breadth-first search
+    grid.breadth_first(grid.neighbour_table(1, 1), np.array([True, False]), [0], 1)
+t.append(time.perf_counter())
+layout = generate_layout(**json.loads(sys.argv[1]))
+t.append(time.perf_counter())
+env = WarehouseBatch(layout, num_envs=1)
+t.append(time.perf_counter())
+env.observations()
+t.append(time.perf_counter())
+env.step(env.choose(np.zeros((1, env.n_agents, 5)), return_masks=False)[0])
+t.append(time.perf_counter())
+print(*(b - a for a, b in zip(t, t[1:])))
 """
 
 
