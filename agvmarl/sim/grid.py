@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import lru_cache
+from types import ModuleType
 from typing import ClassVar, Protocol
 
 import numpy as np
@@ -348,15 +349,15 @@ class TargetDistances:
         g = self.grid
         jit = kernels.compiled()
         if jit is not None and self.on_the_fly:
-            shape = (g.rows, g.cols)
-            return jit.manhattan_now(
-                self.rows, g.target_cells, pos, g.padded_index, g.padded_side, g.pad, shape,
-                self.step_values(),
-            )  # fmt: skip
+            return self._computed_now(jit, pos)
         if jit is not None:
             return jit.distances_now(self.values, self.rows, g.padded_index, pos)
         self.fill()  # the compiled kernels may have skipped it
         return self.values[self.rows, g.padded_index[pos]]
+
+    def _computed_now(self, jit: ModuleType, pos: np.ndarray) -> np.ndarray:
+        """:meth:`now` computed by the compiled kernels ``jit`` (``on_the_fly`` measures)."""
+        raise NotImplementedError
 
     def _fill(self, target: int, loaded: bool) -> np.ndarray:
         raise NotImplementedError
@@ -367,6 +368,20 @@ class ManhattanDistances(TargetDistances):
 
     on_the_fly = True
 
+    def __init__(self, grid: Grid) -> None:
+        super().__init__(grid)
+        # The value a plane holds d steps from its target, d / norm rounded once (what the
+        # compiled kernels look up): (rows + cols - 1,) float32.
+        self.step_values = (np.arange(grid.rows + grid.cols - 1) / grid.norm).astype(np.float32)
+
+    def _computed_now(self, jit: ModuleType, pos: np.ndarray) -> np.ndarray:
+        g = self.grid
+        shape = (g.rows, g.cols)
+        return jit.manhattan_now(
+            self.rows, g.target_cells, pos, g.padded_index, g.padded_side, g.pad, shape,
+            self.step_values,
+        )  # fmt: skip
+
     def _fill_rows(self, rows: np.ndarray) -> None:
         jit = kernels.compiled()
         if jit is None:
@@ -376,16 +391,8 @@ class ManhattanDistances(TargetDistances):
         targets = g.target_cells[rows - 1]
         shape = (g.rows, g.cols)
         jit.manhattan_planes(
-            self.values, rows, targets, g.padded_side, g.pad, shape, self.step_values(),
-        )  # fmt: skip
-
-    def step_values(self) -> np.ndarray:
-        """``(rows + cols - 1,)`` float32: the value a plane holds ``d`` steps from its
-        target, ``d / norm`` rounded once (what the compiled kernels look up)."""
-        if getattr(self, "_step_values", None) is None:
-            g = self.grid
-            self._step_values = (np.arange(g.rows + g.cols - 1) / g.norm).astype(np.float32)
-        return self._step_values
+            self.values, rows, targets, g.padded_side, g.pad, shape, self.step_values
+        )
 
     def _fill(self, target: int, loaded: bool) -> np.ndarray:
         g = self.grid

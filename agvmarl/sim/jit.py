@@ -318,7 +318,7 @@ def _manhattan(r, c, tr, tc, H, W, steps):
     """What ``ManhattanDistances``' plane for the target at row ``tr``, column ``tc`` holds
     on the cell at row ``r``, column ``c`` of the layout (``H x W`` cells; anything else is
     off the grid: 1.0): ``steps[|Δrow| + |Δcol|]``, ``steps`` ``(H + W - 1,)`` float32 the
-    plane's values of 0, 1, … steps (:meth:`agvmarl.sim.grid.ManhattanDistances.step_values`)."""
+    plane's values of 0, 1, … steps (:attr:`agvmarl.sim.grid.ManhattanDistances.step_values`)."""
     if 0 <= r < H and 0 <= c < W:
         return steps[abs(r - tr) + abs(c - tc)]
     return np.float32(1.0)
