@@ -274,6 +274,7 @@ def count_collisions(occupant, old, new, old_loaded, shelf_under, passable):
     return out
 
 
+# ---------------------------------------------------------------------- state and distances
 @kernel
 def count_visits(visits, pos):
     """``visits`` ``(B, cells+1)`` += 1 on each AGV's cell ``pos`` ``(B, N)`` (the
@@ -339,8 +340,10 @@ def manhattan_planes(values, rows, targets, S, p, shape, steps):
 
 @kernel
 def manhattan_now(rows, target_cells, pos, padded_index, S, p, shape, steps):
-    """``ManhattanDistances.now`` computed, not read: ``(B, N)`` float32, 0 for row 0
-    (:func:`gather_views` for the arguments)."""
+    """``ManhattanDistances.now`` computed, not read: ``(B, N)`` float32 for AGVs on
+    ``pos`` ``(B, N)`` whose distance-table rows are ``rows`` (0: no target, 0.0; else
+    target ``target_cells[row - 1]``); cells at ``padded_index`` of a padded grid ``S``
+    wide holding the layout of ``shape`` at ``(p, p)``; ``steps`` as in :func:`_manhattan`."""
     B, N = pos.shape
     H, W = shape
     out = np.zeros((B, N), dtype=np.float32)
