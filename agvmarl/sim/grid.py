@@ -12,9 +12,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import lru_cache
+from types import ModuleType
 from typing import ClassVar, Protocol
 
 import numpy as np
+
+from agvmarl.sim import kernels  # kernels imports only agvmarl.errors: no cycle
 
 # Heading/direction codes and their (d_row, d_col): N, E, S, W.
 DIRECTIONS = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)
@@ -70,8 +73,6 @@ def breadth_first(
     Returns:
         ``(cells+1,)`` int64 distances (the sentinel is ``unreachable``).
     """
-    from agvmarl.sim import kernels  # kernels -> errors only, but grid sits below everything
-
     jit = kernels.compiled()
     if jit is not None:
         return jit.breadth_first(
@@ -197,6 +198,9 @@ class Grid:
         self.target_slot[self.target_cells] = np.arange(self.target_cells.size)
         self.n_target_slots = T = self.target_cells.size
         self.unreachable = np.int32(4 * HW + 4)
+        # The cells a path may enter: (0) unloaded, every passable cell; (1) loaded, those
+        # outside storage (a storage cell is only a loaded path's end, see below).
+        self.through = np.stack([self.passable, self.passable & ~self.is_storage])
         # Shortest distances per load state (0 unloaded, 1 loaded) and target slot, filled on
         # first use (np.empty: untouched rows cost nothing; valid once _ready says so).
         self._paths = np.empty((2, T, HW + 1), dtype=np.int32)
@@ -220,9 +224,28 @@ class Grid:
             self._ready[li, slot] = True
         return self._paths[li, slot, : self.n_cells]
 
+    def path_tables(self) -> tuple:
+        """What the compiled task cycle reads to look shortest paths up and fill them on
+        first use (:func:`agvmarl.sim.jit._path_length`): ``(paths, ready, through,
+        neighbours, is_storage, target_slot, unreachable)``."""
+        return (
+            self._paths,
+            self._ready,
+            self.through,
+            self.neighbours,
+            self.is_storage,
+            self.target_slot,
+            self.unreachable,
+        )
+
     def _compute_paths(self, target: int, loaded: int) -> np.ndarray:
         HW, far = self.n_cells, int(self.unreachable)
-        through = self.passable & ~self.is_storage if loaded else self.passable
+        through = self.through[loaded]
+        jit = kernels.compiled()
+        if jit is not None:
+            return jit.shortest_paths(
+                self.neighbours, through, self.is_storage, target, bool(loaded), far
+            )
         dist = breadth_first(self.neighbours, through, [target], far)
         if loaded:
             # Storage cells: one step from their best non-storage neighbour.
@@ -244,6 +267,11 @@ class Grid:
 
     def nearest_pse(self, station: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """Nearest entrance (loaded shortest path; lowest index on ties) of each station."""
+        return self.nearest_pse_table()[station, pos]
+
+    def nearest_pse_table(self) -> np.ndarray:
+        """``(stations, cells+1)`` int64: the nearest entrance of each station from each cell
+        (:meth:`nearest_pse`), built on first use."""
         if self._nearest_pse_table is None:
             table = np.empty((len(self.station_pses), self.n_cells + 1), dtype=np.int64)
             for st, pses in enumerate(self.station_pses):
@@ -251,7 +279,7 @@ class Grid:
                 table[st, : self.n_cells] = pses[np.argmin(d, axis=0)]
                 table[st, self.n_cells] = pses[0]
             self._nearest_pse_table = table
-        return self._nearest_pse_table[station, pos]
+        return self._nearest_pse_table
 
 
 class TargetDistances:
@@ -262,10 +290,15 @@ class TargetDistances:
     ``1 + slot`` (``+ n_target_slots`` for a loaded AGV when the distance depends on the load)
     is a target's. ``rows`` ``(B, N)`` holds each AGV's row, set by :meth:`update`.
 
-    Subclasses say how far a cell is (:meth:`_fill`); :data:`DISTANCES` names them.
+    Subclasses say how far a cell is (:meth:`_fill`); :data:`DISTANCES` names them. Where
+    the compiled kernels compute the distance of an AGV's own cell (``on_the_fly``), a step
+    fills no plane: the observation fills the planes it reads (:meth:`fill`), so a warehouse
+    that is never observed (planners) never fills one.
     """
 
     by_load: ClassVar[bool] = False  # the distance differs for loaded and unloaded AGVs
+    # The compiled kernels compute now() (Manhattan: |Δrow| + |Δcol|) instead of reading it.
+    on_the_fly: ClassVar[bool] = False
 
     def __init__(self, grid: Grid) -> None:
         self.grid = grid
@@ -291,19 +324,40 @@ class TargetDistances:
         row = 1 + self.grid.target_slot[target]
         if self.by_load:
             row = row + loaded.astype(np.int64) * self.grid.n_target_slots
-        row = np.where(target < 0, 0, row)
-        missing = ~self.ready[row]
+        self.rows = np.where(target < 0, 0, row)
+        if not (self.on_the_fly and kernels.compiled() is not None):
+            self.fill()
+
+    def fill(self) -> None:
+        """Make the planes of the current ``rows`` ready (fill those used for the first
+        time)."""
+        missing = ~self.ready[self.rows]
         if missing.any():
-            T = self.grid.n_target_slots
-            for r in np.unique(row[missing]).tolist():
-                slot, load = (r - 1) % T, (r - 1) // T
-                self.values[r] = self._fill(int(self.grid.target_cells[slot]), bool(load))
-                self.ready[r] = True
-        self.rows = row
+            fresh = np.unique(self.rows[missing])
+            self._fill_rows(fresh)
+            self.ready[fresh] = True
+
+    def _fill_rows(self, rows: np.ndarray) -> None:
+        """Fill the planes ``values[rows]`` (``(R,)`` distinct rows of targets)."""
+        T = self.grid.n_target_slots
+        for r in rows.tolist():
+            slot, load = (r - 1) % T, (r - 1) // T
+            self.values[r] = self._fill(int(self.grid.target_cells[slot]), bool(load))
 
     def now(self, pos: np.ndarray) -> np.ndarray:
         """``(B, N)`` distance of each AGV standing on ``pos`` to its target (0 without one)."""
-        return self.values[self.rows, self.grid.padded_index[pos]]
+        g = self.grid
+        jit = kernels.compiled()
+        if jit is not None and self.on_the_fly:
+            return self._computed_now(jit, pos)
+        if jit is not None:
+            return jit.distances_now(self.values, self.rows, g.padded_index, pos)
+        self.fill()  # the compiled kernels may have skipped it
+        return self.values[self.rows, g.padded_index[pos]]
+
+    def _computed_now(self, jit: ModuleType, pos: np.ndarray) -> np.ndarray:
+        """:meth:`now` computed by the compiled kernels ``jit`` (``on_the_fly`` measures)."""
+        raise NotImplementedError
 
     def _fill(self, target: int, loaded: bool) -> np.ndarray:
         raise NotImplementedError
@@ -311,6 +365,34 @@ class TargetDistances:
 
 class ManhattanDistances(TargetDistances):
     """|Δrow| + |Δcol| on every cell of the layout, walls included (SPEC §5)."""
+
+    on_the_fly = True
+
+    def __init__(self, grid: Grid) -> None:
+        super().__init__(grid)
+        # The value a plane holds d steps from its target, d / norm rounded once (what the
+        # compiled kernels look up): (rows + cols - 1,) float32.
+        self.step_values = (np.arange(grid.rows + grid.cols - 1) / grid.norm).astype(np.float32)
+
+    def _computed_now(self, jit: ModuleType, pos: np.ndarray) -> np.ndarray:
+        g = self.grid
+        shape = (g.rows, g.cols)
+        return jit.manhattan_now(
+            self.rows, g.target_cells, pos, g.padded_index, g.padded_side, g.pad, shape,
+            self.step_values,
+        )  # fmt: skip
+
+    def _fill_rows(self, rows: np.ndarray) -> None:
+        jit = kernels.compiled()
+        if jit is None:
+            super()._fill_rows(rows)
+            return
+        g = self.grid
+        targets = g.target_cells[rows - 1]
+        shape = (g.rows, g.cols)
+        jit.manhattan_planes(
+            self.values, rows, targets, g.padded_side, g.pad, shape, self.step_values
+        )
 
     def _fill(self, target: int, loaded: bool) -> np.ndarray:
         g = self.grid
