@@ -233,7 +233,6 @@ class WarehouseBatch:
         self._moves_cache: masks.Moves | None = None
         self._chosen: tuple | None = None
         self._version = 0
-        self._explore_rng = np.random.default_rng(0)
 
     def __getstate__(self) -> dict[str, object]:
         state = self.__dict__.copy()
@@ -281,7 +280,6 @@ class WarehouseBatch:
             "metric_sums": {k: v.copy() for k, v in self.metrics.sums.items()},
             "leg_start": self.metrics.leg_start.copy(),
             "leg_optimal": self.metrics.leg_optimal.copy(),
-            "explore_rng": dict(self._explore_rng.bit_generator.state),
             "seeded": bool(getattr(self, "_seeded", False)),
         }
 
@@ -321,11 +319,10 @@ class WarehouseBatch:
                     f"the saved warehouse's {name} is not a {array.dtype} array of shape "
                     f"{array.shape}"
                 )
-        rng = np.random.default_rng()
-        rng.bit_generator.state = d["explore_rng"]
+        # (A state dict from before exploration was counter-based also has "explore_rng", a
+        # generator's state: nothing uses it now.)
         for name, array in own.items():
             array[...] = saved[name]
-        self._explore_rng = rng
         self._seeded = bool(d["seeded"])
         self.rank = np.argsort(self.order, axis=1)
         # Derived state: rebuilt from the arrays, as after a reset or a step.
@@ -391,7 +388,6 @@ class WarehouseBatch:
                 )
             self.seeds = seeds.astype(np.int64).astype(np.uint64)
             self.episode[:] = 0
-            self._explore_rng = np.random.default_rng(int(seeds[0]))
         self._seeded = True
         self.t[:] = 0
         # AGVs on distinct random charging cells, random headings.
@@ -489,7 +485,9 @@ class WarehouseBatch:
             scores: ``(B, N, 5)`` scores (e.g. Q-values); higher is better.
             epsilon: probability that an AGV takes a uniformly random valid action instead
                 (a scalar or ``(B, N)``).
-            rng: generator for exploration (default: one seeded at ``reset(seed)``).
+            rng: generator for exploration (default: counter-based draws of each
+                environment's seed, episode and step, so that environment b of a batch
+                explores exactly as a single environment of its seed).
             return_masks: compute and return the masks (skip it in hot loops).
 
         Returns:
@@ -509,10 +507,14 @@ class WarehouseBatch:
             raise ValueError(f"epsilon must be a number or a (B, N) array, got {epsilon!r}")
         if not np.all((eps >= 0) & (eps <= 1)):  # False for NaN too
             raise ValueError(f"epsilon must be in [0, 1], got {epsilon!r}")
-        rng = rng or self._explore_rng
         if np.any(eps > 0):
-            explore = rng.random((B, N)) < epsilon
-            noise = rng.random((B, N, N_ACTIONS))
+            if rng is None:
+                bits = self.random_keys(Draw.EXPLORE, (N, 1 + N_ACTIONS)) >> np.uint64(11)
+                uniform = bits.astype(np.float64) * 2.0**-53  # (B, N, 1 + A) in [0, 1)
+                explore, noise = uniform[..., 0] < epsilon, uniform[..., 1:]
+            else:
+                explore = rng.random((B, N)) < epsilon
+                noise = rng.random((B, N, N_ACTIONS))
             scores = np.where(explore[..., None], noise, scores)
         jit = kernels.compiled()
         if jit is None:

@@ -31,6 +31,7 @@ class Draw:
     AGENT = 5  # the waiting AGV that gets a task
     STORAGE = 6  # the free storage cell a shelf goes back to
     RETURN = 7  # the charging cell an idle AGV heads for
+    EXPLORE = 8  # ε-greedy exploration in ``choose`` (no generator given)
 
 
 # The constants as 0-d arrays: NumPy applies them to small arrays faster than as scalars.

@@ -102,6 +102,29 @@ def test_epsilon_exploration_is_reproducible() -> None:
         return out
 
     assert actions(3) == actions(3)
+    assert actions(3) != actions(4)
+
+
+def test_epsilon_exploration_of_a_batch_equals_single_environments() -> None:
+    # Without a generator, exploration is counter-based: environment b of a batch explores
+    # exactly as a single environment of its seed, wherever it stands in the batch.
+    B, steps = 3, 30
+    batch = WarehouseBatch("small", num_envs=B, max_steps=steps)
+    batch.reset(seed=11)
+    singles = [WarehouseBatch("small", num_envs=1, max_steps=steps) for _ in range(B)]
+    for b, single in enumerate(singles):
+        single.reset(seed=11 + b)
+    scores = np.zeros((B, batch.n_agents, 5))
+    explored = 0
+    for _ in range(steps):
+        a, _ = batch.choose(scores, epsilon=0.5)
+        explored += int((a != 0).sum())  # all-zero scores pick STOP unless exploring
+        for b, single in enumerate(singles):
+            s, _ = single.choose(scores[b : b + 1], epsilon=0.5)
+            np.testing.assert_array_equal(s[0], a[b])
+            single.step(s)
+        batch.step(a)
+    assert explored > 0
 
 
 def test_reset_seed_forms() -> None:
