@@ -67,6 +67,18 @@ def add_overrides_argument(parser: argparse.ArgumentParser, help: str) -> None:
     )
 
 
+def add_planner_options_argument(parser: argparse.ArgumentParser) -> None:
+    """The ``--option KEY=VALUE`` option (repeatable) of the commands that run a planner."""
+    parser.add_argument(
+        "--option",
+        dest="options",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="planner option, e.g. --option window=12",
+    )
+
+
 def seed_type(text: str) -> int:
     """argparse type of every ``--seed``: an integer in 0 … 2**63 − 1."""
     from agvmarl.config import check_seed

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from agvmarl.cli import add_overrides_argument, seed_type
+from agvmarl.cli import add_overrides_argument, add_planner_options_argument, seed_type
 from agvmarl.errors import AgvmarlError, ConfigError
 from agvmarl.experiments.runs import PAPER_LEARNERS
 from agvmarl.rundir import HELD_OUT_SEED, files
@@ -224,14 +224,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rounds", type=int, default=3, help="rounds after the planner's own")
     p.add_argument("--episodes", type=int, default=50, help="episodes recorded per round")
     p.add_argument("--planner", default="whca", help="the teacher (a planner)")
-    p.add_argument(
-        "--option",
-        dest="options",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="planner option, e.g. --option window=12",
-    )
+    add_planner_options_argument(p)
     p.add_argument("--seed", type=seed_type, default=0, help="the clones' run seed")
     p.add_argument(
         "--first-seed",

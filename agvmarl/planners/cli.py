@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from agvmarl import rundir
-from agvmarl.cli import add_overrides_argument, seed_type
+from agvmarl.cli import add_overrides_argument, add_planner_options_argument, seed_type
 from agvmarl.config import MAX_SEED, parse_override, to_mapping
 from agvmarl.demos import save_demos
 from agvmarl.errors import AgvmarlError, ConfigError
@@ -59,14 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--seed", type=seed_type, default=0, help="run seed K: episode seeds K*E .. K*E+E-1 (>= 0)"
     )
     add_overrides_argument(p, "warehouse option, e.g. --set pick_steps=5")
-    p.add_argument(
-        "--option",
-        dest="options",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="planner option, e.g. --option window=12",
-    )
+    add_planner_options_argument(p)
     p.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
     p.add_argument("--out", metavar="RUN_DIR", help="write a run directory here")
     p.add_argument(
