@@ -57,7 +57,7 @@ from agvmarl.sim.layout import Layout, load_layout
 from agvmarl.sim.metrics import SCALAR_METRICS, EpisodeMetrics, count_collisions
 from agvmarl.sim.observe import OBSERVATIONS, STATES
 from agvmarl.sim.rewards import REWARDS, Move
-from agvmarl.sim.rng import Draw, keys
+from agvmarl.sim.rng import Draw, keys, uniform
 from agvmarl.sim.tasks import (
     PICKING,
     STATUS_NAMES,
@@ -509,9 +509,8 @@ class WarehouseBatch:
             raise ValueError(f"epsilon must be in [0, 1], got {epsilon!r}")
         if np.any(eps > 0):
             if rng is None:
-                bits = self.random_keys(Draw.EXPLORE, (N, 1 + N_ACTIONS)) >> np.uint64(11)
-                uniform = bits.astype(np.float64) * 2.0**-53  # (B, N, 1 + A) in [0, 1)
-                explore, noise = uniform[..., 0] < epsilon, uniform[..., 1:]
+                draws = uniform(self.random_keys(Draw.EXPLORE, (N, 1 + N_ACTIONS)))
+                explore, noise = draws[..., 0] < epsilon, draws[..., 1:]  # (B, N), (B, N, A)
             else:
                 explore = rng.random((B, N)) < epsilon
                 noise = rng.random((B, N, N_ACTIONS))

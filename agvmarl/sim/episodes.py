@@ -24,7 +24,7 @@ from agvmarl.limits import MAX_EPISODES, check_at_most
 from agvmarl.sim.config import WarehouseConfig
 from agvmarl.sim.core import N_ACTIONS, SCALAR_METRICS, WarehouseBatch
 from agvmarl.sim.layout import Layout
-from agvmarl.sim.rng import GOLDEN, keys, mix64
+from agvmarl.sim.rng import GOLDEN, keys, mix64, uniform
 
 
 @runtime_checkable
@@ -68,7 +68,7 @@ def policy_uniform(
     env: WarehouseBatch, seed: int, stream: str, shape: tuple[int, ...] = ()
 ) -> np.ndarray:
     """``(B, *shape)`` floats in [0, 1) from :func:`policy_keys` (53 random bits each)."""
-    return (policy_keys(env, seed, stream, shape) >> np.uint64(11)).astype(np.float64) * 2.0**-53
+    return uniform(policy_keys(env, seed, stream, shape))
 
 
 class RandomPolicy:

@@ -93,3 +93,8 @@ def keys(
     step_word = episode.astype(np.uint64) * _STEP_SHIFT + t.astype(np.uint64)
     base = mix64(mix64(seeds ^ mix64(step_word + _G)) ^ _draw_word(purpose, sub))
     return mix64(base.reshape((-1,) + (1,) * len(shape)) + _index_words(shape))
+
+
+def uniform(keys_: np.ndarray) -> np.ndarray:
+    """Floats in [0, 1) of the shape of ``keys_`` (uint64 keys): their top 53 bits."""
+    return (keys_ >> np.uint64(11)).astype(np.float64) * 2.0**-53
