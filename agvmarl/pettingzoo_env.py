@@ -277,6 +277,12 @@ class WarehouseAECEnv(_WarehouseMixin, AECEnv):
     ) -> None:
         super().__init__()
         self._setup(layout, seed, render_mode, options)
+        if self.core.commit_order.follows_intents:
+            raise ConfigError(
+                f"agent_order={self.core.config.agent_order!r} orders a step by every AGV's "
+                "intended move, which the AEC env asks for one agent at a time; use the "
+                "parallel env (parallel_env) or agent_order='random' or 'fixed'"
+            )
         self.agents: list[str] = []
         self._committed = np.full((1, self.core.n_agents), -1, dtype=np.int64)
         self._turn = 0

@@ -10,6 +10,7 @@ from agvmarl.config import from_mapping, nest, opt, parse_override, to_mapping, 
 from agvmarl.errors import ConfigError, LayoutError
 from agvmarl.limits import MAX_STEPS, check_at_most
 from agvmarl.sim.observe import OBSERVATIONS, STATES
+from agvmarl.sim.order import ORDERS
 from agvmarl.sim.rewards import REWARDS
 
 if TYPE_CHECKING:
@@ -46,8 +47,10 @@ class WarehouseConfig:
     )
     pick_steps: int = opt(3, "steps an AGV stays PICKING at the entrance")
     max_steps: int = opt(500, "steps of an episode (then it is truncated)")
-    agent_order: Literal["random", "fixed"] = opt(
-        "random", "commit order of a step: random (drawn every step) or fixed (agent index)"
+    agent_order: str = opt(
+        "random",
+        "commit order of a step (sim.order.ORDERS): random (drawn every step), fixed (agent "
+        "index), leaders (random, then whoever enters another AGV's cell commits after it)",
     )
     idle: Literal["stay", "return"] = opt(
         "stay", "AGVs without a task: stay, or return to a free charging cell"
@@ -91,7 +94,7 @@ class WarehouseConfig:
             raise ConfigError(f"state_size must be >= 1, got {self.state_size}")
         if self.view_size < 1 or self.view_size % 2 == 0:
             raise ConfigError(f"view_size must be a positive odd number, got {self.view_size}")
-        choices = {"agent_order": ("random", "fixed"), "idle": ("stay", "return")}
+        choices = {"idle": ("stay", "return")}
         for key, allowed in {**choices, **registry_options()}.items():
             value = getattr(self, key)
             if not isinstance(value, str) or value not in allowed:
@@ -141,7 +144,12 @@ def same_warehouse(saved: Any, config: WarehouseConfig, layout: Layout) -> bool:
 
 def registry_options() -> dict[str, tuple[str, ...]]:
     """The options that name an entry of a registry, with the names registered now."""
-    return {"observation": tuple(OBSERVATIONS), "reward": tuple(REWARDS), "state": tuple(STATES)}
+    return {
+        "agent_order": tuple(ORDERS),
+        "observation": tuple(OBSERVATIONS),
+        "reward": tuple(REWARDS),
+        "state": tuple(STATES),
+    }
 
 
 def registry_help() -> str:

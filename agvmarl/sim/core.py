@@ -56,6 +56,7 @@ from agvmarl.sim.grid import (
 from agvmarl.sim.layout import Layout, load_layout
 from agvmarl.sim.metrics import SCALAR_METRICS, EpisodeMetrics, count_collisions
 from agvmarl.sim.observe import OBSERVATIONS, STATES
+from agvmarl.sim.order import ORDERS, intended_cells
 from agvmarl.sim.rewards import REWARDS, Move
 from agvmarl.sim.rng import Draw, keys, uniform
 from agvmarl.sim.tasks import (
@@ -191,6 +192,7 @@ class WarehouseBatch:
         # name gets one table of each AGV's distance to its target (shared when they agree).
         view_class = OBSERVATIONS[base.observation]
         self.reward = REWARDS[base.reward]
+        self.commit_order = ORDERS[base.agent_order]()
         self.distances: dict[str, TargetDistances] = {
             name: DISTANCES[name](g)
             for name in dict.fromkeys((view_class.distance, self.reward.distance))
@@ -218,6 +220,7 @@ class WarehouseBatch:
         self.open_tasks = np.zeros((B, self.layout.n_stations), dtype=np.int64)
         self.order = np.tile(np.arange(N), (B, 1))
         self.rank = self.order.copy()
+        self._drawn_rank = self.rank  # the step's drawn order, before intents re-sort it
         self.t = np.zeros(B, dtype=np.int64)
         self.episode = np.zeros(B, dtype=np.int64)
         self.seeds = np.zeros(B, dtype=np.uint64)
@@ -325,6 +328,7 @@ class WarehouseBatch:
             array[...] = saved[name]
         self._seeded = bool(d["seeded"])
         self.rank = np.argsort(self.order, axis=1)
+        self._drawn_rank = self.rank
         # Derived state: rebuilt from the arrays, as after a reset or a step.
         self._occ.fill(-1)
         self._occ_set = np.zeros(0, dtype=np.int64)
@@ -515,6 +519,11 @@ class WarehouseBatch:
                 explore = rng.random((B, N)) < epsilon
                 noise = rng.random((B, N, N_ACTIONS))
             scores = np.where(explore[..., None], noise, scores)
+        if self.commit_order.follows_intents:
+            cand, ok = masks.reachable(
+                self.grid, self.pos, self.heading, self.loaded, self.shelf, self.status
+            )
+            self._follow_intents(intended_cells(cand, ok, scores))
         jit = kernels.compiled()
         if jit is None:
             actions, found, final = masks.best_actions(self._moves(), scores, return_masks)
@@ -558,6 +567,15 @@ class WarehouseBatch:
                 self._moves_cache = None
                 self._chosen = None  # choose() decided under the old order
             self.order = order
+        elif self.commit_order.follows_intents:
+            chosen = self._chosen
+            if not (
+                chosen is not None
+                and chosen[0] == self._version
+                and np.array_equal(chosen[1], actions)
+            ):
+                cand = self.grid.cand_table[self.pos * 4 + self.heading]  # (B, N, 5)
+                self._follow_intents(np.take_along_axis(cand, actions[..., None], -1)[..., 0])
 
         # 1. Sequential validity: the fixed point of masks.final_cells (exact, SPEC §4).
         jit = kernels.compiled()
@@ -623,12 +641,26 @@ class WarehouseBatch:
         for table in self.distances.values():
             table.update(self.target, self.loaded)
 
+    def _follow_intents(self, dest: np.ndarray) -> None:
+        """Re-sort the step's drawn order given each AGV's intended cell ``dest`` ``(B, N)``
+        (orders that follow intents, :mod:`agvmarl.sim.order`)."""
+        order = self.commit_order.refine(self, dest, self._drawn_rank)
+        if not np.array_equal(order, self.order):
+            self.order = order
+            self.rank = np.argsort(order, axis=1)
+            self._moves_cache = None
+            self._chosen = None
+
     def _draw_order(self) -> None:
         # Called once the state of a step (or reset) is final: new state, new caches.
         self._version += 1
         self._moves_cache = None
+        self._draw_base_order()
+        self._drawn_rank = self.rank
+
+    def _draw_base_order(self) -> None:
         jit = kernels.compiled()
-        if self.config.agent_order == "fixed":
+        if not self.commit_order.random:
             self.order = np.tile(self._agent_ids, (self.num_envs, 1))
         elif jit is not None:
             self.order, self.rank = jit.draw_order(

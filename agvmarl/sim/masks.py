@@ -70,15 +70,8 @@ def compute_moves(
     """
     B, N = pos.shape
     env_offset = row_offsets(B, shelf.shape[1])
-    cand = grid.cand_table[pos * 4 + heading]  # (B, N, 5)
+    cand, ok = reachable(grid, pos, heading, loaded, shelf, status)
     flat_cand = cand + env_offset[..., None]
-    ok = grid.passable[cand]
-    if loaded.any():
-        ok &= ~(loaded[..., None] & shelf.reshape(-1)[flat_cand])
-    ok[..., STOP] = True
-    picking = status == PICKING
-    if picking.any():
-        ok[picking, 1:] = False
     occupant_at = occupant.reshape(-1)[flat_cand]  # (B, N, 5); -1 = empty at start
     empty = occupant_at < 0
     occ_flat = np.maximum(occupant_at, 0) + row_offsets(B, N)[..., None]
@@ -103,6 +96,34 @@ def compute_moves(
         env_offset,
         claim,
     )
+
+
+def reachable(
+    grid: Grid,
+    pos: np.ndarray,
+    heading: np.ndarray,
+    loaded: np.ndarray,
+    shelf: np.ndarray,
+    status: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(cand, ok)``, both ``(B, N, 5)``: each action's destination cell, and whether the
+    layout and the AGV's load and status allow it (on the grid, passable, no shelf for a
+    loaded AGV, no move while PICKING; STOP always) — other AGVs ignored.
+
+    Args:
+        pos, heading, loaded, status: ``(B, N)`` state of the AGVs.
+        shelf: ``(B, cells+1)`` a shelf rests on the cell.
+    """
+    cand = grid.cand_table[pos * 4 + heading]  # (B, N, 5)
+    ok = grid.passable[cand]
+    if loaded.any():
+        flat_cand = cand + row_offsets(*shelf.shape)[..., None]
+        ok &= ~(loaded[..., None] & shelf.reshape(-1)[flat_cand])
+    ok[..., STOP] = True
+    picking = status == PICKING
+    if picking.any():
+        ok[picking, 1:] = False
+    return cand, ok
 
 
 def masks_given(moves: Moves, final: np.ndarray, envs: np.ndarray) -> np.ndarray:

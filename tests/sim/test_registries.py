@@ -22,6 +22,7 @@ from agvmarl.sim.core import WarehouseBatch
 from agvmarl.sim.grid import DISTANCES
 from agvmarl.sim.layout import generate_layout
 from agvmarl.sim.observe import OBSERVATIONS, STATES
+from agvmarl.sim.order import ORDERS
 from agvmarl.sim.rewards import REWARDS, Progress
 from agvmarl.sim.tasks import PICKING, TO_PSE
 
@@ -103,6 +104,19 @@ def test_every_observation(name: str) -> None:
     batch.step(actions)
     clone.step(actions)
     np.testing.assert_array_equal(clone.observations(), batch.observations())
+
+
+@pytest.mark.parametrize("name", sorted(ORDERS))
+def test_every_commit_order(name: str) -> None:
+    def check(batch, singles, result, results) -> None:
+        assert (np.sort(batch.order, axis=1) == np.arange(batch.n_agents)).all()
+        if result is not None:
+            assert not result.overridden.any()  # choose()'s actions are valid as chosen
+            assert batch.episode_metrics()["collisions"].sum() == 0
+        for b, single in enumerate(singles):
+            np.testing.assert_array_equal(single.pos[0], batch.pos[b], err_msg=f"env {b}")
+
+    _run({"agent_order": name}, check)
 
 
 @pytest.mark.parametrize("name", sorted(STATES))
@@ -225,7 +239,13 @@ def test_rich_state_adds_planes_to_the_visits_state() -> None:
 
 # ---------------------------------------------------------------------- options
 @pytest.mark.parametrize(
-    ("key", "registry"), [("observation", OBSERVATIONS), ("reward", REWARDS), ("state", STATES)]
+    ("key", "registry"),
+    [
+        ("agent_order", ORDERS),
+        ("observation", OBSERVATIONS),
+        ("reward", REWARDS),
+        ("state", STATES),
+    ],
 )
 def test_option_names_a_registry_entry(key: str, registry: dict) -> None:
     assert getattr(WarehouseConfig(), key) in registry  # the default is registered
