@@ -367,23 +367,63 @@ class NeighbourView(RelativeView):
         return np.where(stays, pos, step)
 
     def __call__(self, env: WarehouseState, out: np.ndarray | None = None) -> np.ndarray:
+        out = self._relative_planes(env, out)
+        self._paint_others(env, out, 2, self.intended_cells(env))
+        self._paint_others(env, out, 3, env.pos)
+        return out
+
+    def _relative_planes(self, env: WarehouseState, out: np.ndarray | None) -> np.ndarray:
+        """``out`` ``(B, N, C, v, v)`` with :class:`RelativeView`'s two channels, the rest 0."""
         B, N = env.pos.shape
-        v, p, g = self.view_size, self.grid.pad, self.grid
         if out is None:
             out = np.empty((B, N, *self.shape), dtype=np.float32)
-        out[:, :, :2] = super().__call__(env)
+        out[:, :, :2] = RelativeView.__call__(self, env)
         out[:, :, 2:] = 0.0
+        return out
+
+    def _paint_others(
+        self,
+        env: WarehouseState,
+        out: np.ndarray,
+        channel: int,
+        cells: np.ndarray,
+        among: np.ndarray | None = None,
+    ) -> None:
+        """Set ``out[:, i, channel]`` to 1 on ``cells`` ``(B, N)`` of every other AGV j in
+        observer i's view (``among`` ``(B, N, N)``: only where ``among[b, i, j]``)."""
+        N = env.pos.shape[1]
+        v, p, g = self.view_size, self.grid.pad, self.grid
         heading = env.heading[:, :, None]  # (B, N, 1): the observer's
-        for channel, cells in ((2, self.intended_cells(env)), (3, env.pos)):
-            # Offsets of every other AGV's cell from every observer, (B, N, N).
-            dr = g.cell_row[cells][:, None, :] - g.cell_row[env.pos][:, :, None]
-            dc = g.cell_col[cells][:, None, :] - g.cell_col[env.pos][:, :, None]
-            # Into the observer's frame (heading = row 0), as LocalView's rotated planes.
-            vr = p + np.choose(heading, (dr, -dc, -dr, dc))
-            vc = p + np.choose(heading, (dc, dr, -dc, -dr))
-            seen = (vr >= 0) & (vr < v) & (vc >= 0) & (vc < v) & ~np.eye(N, dtype=bool)
-            b, i, _ = np.nonzero(seen)
-            out[b, i, channel, vr[seen], vc[seen]] = 1.0
+        # Offsets of every other AGV's cell from every observer, (B, N, N).
+        dr = g.cell_row[cells][:, None, :] - g.cell_row[env.pos][:, :, None]
+        dc = g.cell_col[cells][:, None, :] - g.cell_col[env.pos][:, :, None]
+        # Into the observer's frame (heading = row 0), as LocalView's rotated planes.
+        vr = p + np.choose(heading, (dr, -dc, -dr, dc))
+        vc = p + np.choose(heading, (dc, dr, -dc, -dr))
+        seen = (vr >= 0) & (vr < v) & (vc >= 0) & (vc < v) & ~np.eye(N, dtype=bool)
+        if among is not None:
+            seen &= among
+        b, i, _ = np.nonzero(seen)
+        out[b, i, channel, vr[seen], vc[seen]] = 1.0
+
+
+class PriorityView(NeighbourView):
+    """:class:`RelativeView` plus where the other AGVs in view stand, split by who goes first:
+    channel 2 is 1 on the cells of AGVs whose current leg started earlier than the
+    observer's (ties: earlier in the step's drawn commit order), channel 3 on the others'.
+
+    That is the priority of the ``leaders-oldest`` commit order and of the planners
+    (:mod:`agvmarl.sim.order`): an AGV sees whom it should make way for and who makes way
+    for it, the part of a planner's decision that a view of free cells leaves out. Pairwise
+    over the AGVs of an env, like :class:`NeighbourView`.
+    """
+
+    def __call__(self, env: WarehouseState, out: np.ndarray | None = None) -> np.ndarray:
+        out = self._relative_planes(env, out)
+        key = env.metrics.leg_start * env.n_agents + env.rank  # (B, N): smaller goes first
+        first = key[:, None, :] < key[:, :, None]  # (B, i, j): j goes before i
+        self._paint_others(env, out, 2, env.pos, first)
+        self._paint_others(env, out, 3, env.pos, ~first)
         return out
 
 
@@ -393,6 +433,7 @@ OBSERVATIONS: dict[str, type[Observation]] = {
     "shortest": ShortestView,
     "relative": RelativeView,
     "neighbours": NeighbourView,
+    "priority": PriorityView,
 }
 
 

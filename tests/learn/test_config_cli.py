@@ -36,6 +36,7 @@ def test_presets_are_data() -> None:
     algos, runs = preset_names()
     q_family = {"iql", "vdn", "vdn-local", "qmix", "qmix-local"}
     ppo = {"ippo", "mappo", "mappo-local", "mappo-local-relative", "bc-ppo", "dagger-ppo"}
+    ppo |= {"dagger-ppo-leaders"}
     assert set(algos) == q_family | ppo
     assert {"quick", "paper"} <= set(runs)
     for name in q_family:

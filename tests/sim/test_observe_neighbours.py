@@ -1,4 +1,5 @@
-"""The ``neighbours`` observation: channels 2 and 3 against a literal per-AGV reference."""
+"""The ``neighbours`` and ``priority`` observations: their extra channels against literal
+per-AGV references."""
 
 from __future__ import annotations
 
@@ -93,3 +94,47 @@ def test_neighbours_keeps_the_relative_channels() -> None:
     a.reset(seed=1)
     r.reset(seed=1)
     np.testing.assert_array_equal(a.observations()[:, :, :2], r.observations())
+
+
+def _priority_reference(batch: WarehouseBatch) -> np.ndarray:
+    """``(B, N, 2, v, v)``: the ``priority`` observation's channels 2 (AGVs that go first:
+    older leg, or the same leg start and earlier in the drawn order) and 3 (the others)."""
+    B, N = batch.pos.shape
+    v = batch.obs_shape[-1]
+    p = v // 2
+    cols = batch.grid.cols
+    start, rank = batch.metrics.leg_start, batch.rank
+    ref = np.zeros((B, N, 2, v, v), dtype=np.float32)
+    for b in range(B):
+        for i in range(N):
+            ri, ci = divmod(int(batch.pos[b, i]), cols)
+            to_view = _FRAME[int(batch.heading[b, i])]
+            for j in range(N):
+                if j == i:
+                    continue
+                first = (start[b, j], rank[b, j]) < (start[b, i], rank[b, i])
+                rj, cj = divmod(int(batch.pos[b, j]), cols)
+                vr, vc = to_view(rj - ri, cj - ci)
+                if abs(vr) <= p and abs(vc) <= p:
+                    ref[b, i, 0 if first else 1, p + vr, p + vc] = 1.0
+    return ref
+
+
+def test_priority_channels_match_the_literal_reference() -> None:
+    batch = WarehouseBatch(
+        "large", num_envs=3, observation="priority", agent_order="leaders-oldest"
+    )
+    batch.reset(seed=7)
+    rng = np.random.default_rng(1)
+    seen = [0, 0]
+    for _ in range(120):
+        obs = batch.observations()
+        assert obs.shape[2] == 4
+        np.testing.assert_array_equal(obs[:, :, 2:], _priority_reference(batch))
+        # Every other AGV in view is in exactly one of the two channels.
+        assert not (obs[:, :, 2] * obs[:, :, 3]).any()
+        seen[0] += int(obs[:, :, 2].sum())
+        seen[1] += int(obs[:, :, 3].sum())
+        actions, _ = batch.choose(rng.random((3, batch.n_agents, 5)), return_masks=False)
+        batch.step(actions)
+    assert min(seen) > 100  # both channels were exercised
