@@ -84,7 +84,12 @@ class TrainedRun:
         return moved
 
     def policy(self) -> LearnedPolicy:
-        return LearnedPolicy(self.agent, name=self.config.algo, device=self.device)
+        return LearnedPolicy(
+            self.agent,
+            name=self.config.algo,
+            device=self.device,
+            unstick_after=self.config.eval_unstick_after,
+        )
 
     def evaluate(self, episodes: int = 5, seed: int | None = None) -> EvalResult:
         """``episodes`` greedy episodes in one batch (seeds disjoint from training ones

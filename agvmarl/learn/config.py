@@ -114,6 +114,12 @@ class TrainConfig:
     total_steps: int = opt(2000, "training steps")
     eval_every: int = opt(10, "training steps between evaluations (SPEC §8)")
     eval_episodes: int = opt(5, "greedy episodes per evaluation (SPEC §8)")
+    eval_unstick_after: int = opt(
+        0,
+        "at test time an agent that has not moved for this many steps samples from "
+        "softmax(scores) instead of the argmax (breaks the gridlocks of a deterministic "
+        "policy; needs env.stalled_steps()); 0: always the argmax (SPEC §8)",
+    )
     # Snapshots of the agent network taken at eval_batch successive evaluation points run in
     # one batched simulation: same results, ~4x less simulator time than one small batch per
     # evaluation.
@@ -189,6 +195,7 @@ class TrainConfig:
             "epsilon_anneal_steps",
             "threads",
             "learning_starts",
+            "eval_unstick_after",
         ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")

@@ -37,6 +37,12 @@ class LearnedPolicy:
     environments are independent, so the results equal K separate evaluations.
     ``net_time`` and ``net_cpu`` accumulate the wall and CPU seconds spent in the networks.
 
+    ``unstick_after``: an agent that has stood still for this many steps (the env's
+    ``stalled_steps()``) takes a sample of ``softmax(scores)`` (the Gumbel-max trick, a
+    generator seeded with ``seed`` at each :meth:`reset`) instead of the argmax; a
+    deterministic policy can otherwise stay in a gridlock to the end of the episode. 0 (the
+    default) keeps every decision greedy.
+
     ``threads``: torch's intra-op threads while it plays, set at each :meth:`reset` (None
     leaves torch's setting alone). A run's policy gets the run's ``threads`` (default 1):
     with torch's default of one thread per core, the transfer table's evaluations were 14x
@@ -49,7 +55,14 @@ class LearnedPolicy:
         name: str = "learned",
         device: str | torch.device = "cpu",
         threads: int | None = None,
+        unstick_after: int = 0,
+        seed: int = 0,
     ) -> None:
+        if not isinstance(unstick_after, int) or unstick_after < 0:
+            raise ConfigError(f"unstick_after must be an integer >= 0, got {unstick_after!r}")
+        self.unstick_after = unstick_after
+        self.seed = seed
+        self._rng = np.random.default_rng(seed)
         self.agents = [a.eval() for a in ([agent] if isinstance(agent, AgentNetwork) else agent)]
         self.agent = self.agents[0]
         self.name = name
@@ -70,6 +83,13 @@ class LearnedPolicy:
             raise ValueError(
                 f"{env.num_envs} environments do not split evenly over {len(self.agents)} networks"
             )
+        if self.unstick_after and not callable(getattr(env, "stalled_steps", None)):
+            raise ConfigError(
+                f"unstick_after={self.unstick_after} needs an environment that reports how "
+                f"long each agent has stood still (stalled_steps()); {type(env).__name__} "
+                "does not (set eval_unstick_after=0)"
+            )
+        self._rng = np.random.default_rng(self.seed)
         if self.threads is not None and torch.get_num_threads() != self.threads:
             torch.set_num_threads(self.threads)
         per = env.num_envs // len(self.agents)
@@ -97,7 +117,13 @@ class LearnedPolicy:
         return q
 
     def act(self, env: Any) -> tuple[np.ndarray, None]:
-        actions, _ = env.choose(self.q_values(env))
+        scores = self.q_values(env)
+        if self.unstick_after:
+            stuck = np.asarray(env.stalled_steps()) >= self.unstick_after  # (B, N)
+            if stuck.any():
+                noise = self._rng.gumbel(size=scores.shape).astype(scores.dtype)
+                scores = np.where(stuck[..., None], scores + noise, scores)
+        actions, _ = env.choose(scores)
         return actions, None
 
 
@@ -146,7 +172,13 @@ def load_learned_policy(run_dir: str | Path, device: str = "cpu") -> LearnedPoli
     playing with the run's torch ``threads``. Any run directory, learner or planner:
     :func:`agvmarl.experiments.sources.load_policy`."""
     cfg, agent, _ = load_model(run_dir, device)
-    return LearnedPolicy(agent, name=cfg.algo, device=device, threads=cfg.torch_threads())
+    return LearnedPolicy(
+        agent,
+        name=cfg.algo,
+        device=device,
+        threads=cfg.torch_threads(),
+        unstick_after=cfg.eval_unstick_after,
+    )
 
 
 class DictPolicy:

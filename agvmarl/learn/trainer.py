@@ -461,7 +461,12 @@ class Trainer:
         t0, c0 = time.perf_counter(), time.thread_time()
         K = len(self.pending)
         seeds = [s for p in self.pending for s in rundir.eval_seeds(cfg.seed, p["index"] * E, E)]
-        policy = LearnedPolicy([p["agent"] for p in self.pending], cfg.algo, self.device)
+        policy = LearnedPolicy(
+            [p["agent"] for p in self.pending],
+            cfg.algo,
+            self.device,
+            unstick_after=cfg.eval_unstick_after,
+        )
         result = evaluate(policy, self._eval_env, K * E, seeds, max_steps=EVAL_MAX_STEPS)
         wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
         self.timers.eval_sim += wall - policy.net_time  # the rest is the simulation's

@@ -220,7 +220,10 @@ class WarehouseBatch:
         self.open_tasks = np.zeros((B, self.layout.n_stations), dtype=np.int64)
         self.order = np.tile(np.arange(N), (B, 1))
         self.rank = self.order.copy()
-        self._drawn_rank = self.rank  # the step's drawn order, before intents re-sort it
+        # Each AGV's place in the step's drawn order, before an order that follows intents
+        # re-sorts it (self.rank is the order in effect).
+        self.drawn_rank = self.rank
+        self._stalled = np.zeros((B, N), dtype=np.int64)  # steps since each AGV last moved
         self.t = np.zeros(B, dtype=np.int64)
         self.episode = np.zeros(B, dtype=np.int64)
         self.seeds = np.zeros(B, dtype=np.uint64)
@@ -279,11 +282,19 @@ class WarehouseBatch:
             "n_agents": self.n_agents,
             "layout_sha256": self.layout_digest(),
             "config": to_mapping(self.config),
-            "arrays": {name: getattr(self, name).copy() for name in self._STATE_ARRAYS},
+            # The step's drawn order: an order that follows intents re-sorts it in choose()
+            # or step(), and does so again after loading.
+            "arrays": {
+                name: np.argsort(self.drawn_rank, axis=1)
+                if name == "order"
+                else getattr(self, name).copy()
+                for name in self._STATE_ARRAYS
+            },
             "metric_sums": {k: v.copy() for k, v in self.metrics.sums.items()},
             "leg_start": self.metrics.leg_start.copy(),
             "leg_optimal": self.metrics.leg_optimal.copy(),
             "seeded": bool(getattr(self, "_seeded", False)),
+            "stalled": self._stalled.copy(),
         }
 
     def load_state_dict(self, d: Mapping[str, Any]) -> None:
@@ -324,11 +335,22 @@ class WarehouseBatch:
                 )
         # (A state dict from before exploration was counter-based also has "explore_rng", a
         # generator's state: nothing uses it now.)
+        # A state dict from before stalled_steps() existed has no "stalled": zeros then.
+        stalled = d.get("stalled")
+        if stalled is not None and not (
+            isinstance(stalled, np.ndarray)
+            and (stalled.shape, stalled.dtype) == (self._stalled.shape, self._stalled.dtype)
+        ):
+            raise ValueError(
+                f"the saved warehouse's stalled is not a {self._stalled.dtype} array of shape "
+                f"{self._stalled.shape}"
+            )
         for name, array in own.items():
             array[...] = saved[name]
         self._seeded = bool(d["seeded"])
+        self._stalled[...] = 0 if stalled is None else stalled
         self.rank = np.argsort(self.order, axis=1)
-        self._drawn_rank = self.rank
+        self.drawn_rank = self.rank
         # Derived state: rebuilt from the arrays, as after a reset or a step.
         self._occ.fill(-1)
         self._occ_set = np.zeros(0, dtype=np.int64)
@@ -411,6 +433,7 @@ class WarehouseBatch:
         self.observer.reset(self)
         self.open_tasks[:] = 0
         self.visits[:] = 0
+        self._stalled[:] = 0
         self._count_visits()
         self.metrics.reset()
         tasks.assign(self)
@@ -599,6 +622,7 @@ class WarehouseBatch:
         old_shelf_under = self.shelf.reshape(-1)[final + self._env_offset]
         status_before = self.status.copy()
         moved = final != old_pos
+        self._stalled = np.where(moved, 0, self._stalled + 1)
         move_dir = MOVE_DIR[self.heading, actions]
         self.heading = np.where(moved, move_dir, self.heading)
         self.pos = final
@@ -644,7 +668,7 @@ class WarehouseBatch:
     def _follow_intents(self, dest: np.ndarray) -> None:
         """Re-sort the step's drawn order given each AGV's intended cell ``dest`` ``(B, N)``
         (orders that follow intents, :mod:`agvmarl.sim.order`)."""
-        order = self.commit_order.refine(self, dest, self._drawn_rank)
+        order = self.commit_order.refine(self, dest, self.drawn_rank)
         if not np.array_equal(order, self.order):
             self.order = order
             self.rank = np.argsort(order, axis=1)
@@ -656,7 +680,7 @@ class WarehouseBatch:
         self._version += 1
         self._moves_cache = None
         self._draw_base_order()
-        self._drawn_rank = self.rank
+        self.drawn_rank = self.rank
 
     def _draw_base_order(self) -> None:
         jit = kernels.compiled()
@@ -670,6 +694,15 @@ class WarehouseBatch:
         else:
             self.order = np.argsort(self.random_keys(Draw.ORDER, (self.n_agents,)), axis=1)
         self.rank = np.argsort(self.order, axis=1)
+
+    def stalled_steps(self) -> np.ndarray:
+        """``(B, N)`` steps since each AGV last moved (0 right after a move and at reset).
+
+        Read-only; what a controller needs to notice that it is stuck (e.g. the learners'
+        ``eval_unstick_after``)."""
+        view = self._stalled.view()
+        view.flags.writeable = False
+        return view
 
     # ------------------------------------------------------------------ observations
     def observations(self, out: np.ndarray | None = None) -> np.ndarray:

@@ -420,7 +420,7 @@ class PriorityView(NeighbourView):
 
     def __call__(self, env: WarehouseState, out: np.ndarray | None = None) -> np.ndarray:
         out = self._relative_planes(env, out)
-        key = env.metrics.leg_start * env.n_agents + env.rank  # (B, N): smaller goes first
+        key = env.metrics.leg_start * env.n_agents + env.drawn_rank  # (B, N): smaller first
         first = key[:, None, :] < key[:, :, None]  # (B, i, j): j goes before i
         self._paint_others(env, out, 2, env.pos, first)
         self._paint_others(env, out, 3, env.pos, ~first)

@@ -40,7 +40,7 @@ class WarehouseState(Protocol):
     reserved: np.ndarray  # (B, cells+1) an AGV returns a shelf here
     visits: np.ndarray  # (B, cells+1) AGV-steps on the cell this episode
     open_tasks: np.ndarray  # (B, stations) tasks of each station not finished yet
-    rank: np.ndarray  # (B, N) each AGV's place in the commit order drawn for this step
+    drawn_rank: np.ndarray  # (B, N) each AGV's place in the commit order drawn for this step
     t: np.ndarray  # (B,) steps of the episode so far
     episode: np.ndarray  # (B,) episodes since the seeds were set
     seeds: np.ndarray  # (B,) uint64 seed of each environment (agvmarl.sim.rng)

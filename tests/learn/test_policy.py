@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from agvmarl.learn.config import resolve_config
@@ -28,3 +29,54 @@ def test_snapshots_sharing_one_batch_score_like_separate_evaluations() -> None:
     np.testing.assert_equal(together.episodes, alone[0] + alone[1])
     # Same episodes, other network: the slices really are played by different networks.
     assert [e["episode_reward"] for e in alone[0]] != [e["episode_reward"] for e in alone[1]]
+
+
+def _indifferent_agent(cfg, probe):  # type: ignore[no-untyped-def]
+    """A network whose scores are all 0: its argmax is STOP (the first action) for ever."""
+    agent = build_agent(cfg, tuple(probe.obs_shape), probe.n_agents, probe.n_actions)
+    with torch.no_grad():
+        for parameter in agent.parameters():
+            parameter.zero_()
+    return agent
+
+
+def _play(policy: LearnedPolicy, env, steps: int) -> int:  # type: ignore[no-untyped-def]
+    """Moves made in ``steps`` steps of ``env`` (reset with seed 10)."""
+    env.reset(seed=10)
+    policy.reset(env)
+    moves = 0
+    for _ in range(steps):
+        before = env.pos.copy()
+        actions, _ = policy.act(env)
+        env.step(actions)
+        moves += int((env.pos != before).sum())
+        assert ((env.stalled_steps() == 0) == (env.pos != before)).all()
+    return moves
+
+
+def test_unstick_samples_for_agents_that_stood_still() -> None:
+    cfg = resolve_config("iql", overrides={**TINY, "env": {"max_steps": 40}})
+    spec = env_factory(cfg.layout, cfg.env)
+    env = spec.make(2)
+    agent = _indifferent_agent(cfg, env)
+    assert _play(LearnedPolicy(agent), env, 12) == 0  # greedy: STOP for ever
+    unstuck = _play(LearnedPolicy(agent, unstick_after=2), env, 12)
+    assert unstuck > 0
+    # Reproducible: the generator restarts at every reset.
+    assert _play(LearnedPolicy(agent, unstick_after=2), env, 12) == unstuck
+
+
+def test_unstick_needs_an_environment_that_reports_stalled_agents() -> None:
+    from agvmarl.errors import ConfigError
+    from agvmarl.learn.envs import ParallelEnvBatch
+
+    from .toyenv import CueEnv
+
+    env = ParallelEnvBatch(lambda: CueEnv(n_agents=2), num_envs=2)
+    cfg = resolve_config("iql", overrides=TINY)
+    agent = build_agent(cfg, tuple(env.obs_shape), env.n_agents, env.n_actions)
+    LearnedPolicy(agent).reset(env)  # greedy needs nothing more
+    with pytest.raises(ConfigError, match="stalled_steps"):
+        LearnedPolicy(agent, unstick_after=2).reset(env)
+    with pytest.raises(ConfigError, match="unstick_after"):
+        LearnedPolicy(agent, unstick_after=-1)

@@ -103,7 +103,7 @@ def _priority_reference(batch: WarehouseBatch) -> np.ndarray:
     v = batch.obs_shape[-1]
     p = v // 2
     cols = batch.grid.cols
-    start, rank = batch.metrics.leg_start, batch.rank
+    start, rank = batch.metrics.leg_start, batch.drawn_rank
     ref = np.zeros((B, N, 2, v, v), dtype=np.float32)
     for b in range(B):
         for i in range(N):

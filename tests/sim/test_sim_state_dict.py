@@ -13,6 +13,7 @@ OPTIONS = [
     {},
     {"observation": "shortest", "reward": "shortest", "state": "rich"},
     {"idle": "return", "station_capacity": 1, "agent_order": "fixed", "reward": "delivery"},
+    {"observation": "priority", "agent_order": "leaders-oldest"},
 ]
 
 
@@ -24,7 +25,7 @@ def _run(env: WarehouseBatch, steps: int, seed: int) -> list[object]:
         seen += [env.observations().copy(), env.state(), env.state_mask()]
         actions, _ = env.choose(rng.random((env.num_envs, env.n_agents, 5)), epsilon=0.2, rng=rng)
         result = env.step(actions)
-        seen += [result.rewards, result.overridden]
+        seen += [result.rewards, result.overridden, env.stalled_steps().copy()]
         if env.t[0] >= env.config.max_steps:
             env.reset()
     # The environment's own exploration generator, and the metrics.
@@ -103,3 +104,22 @@ def test_a_state_of_another_batch_is_refused_and_changes_nothing() -> None:
     del bad["arrays"]["visits"]
     with pytest.raises(ValueError, match="arrays"):
         same.load_state_dict(bad)
+
+
+def test_stalled_steps_survive_a_state_dict_and_old_dicts_load() -> None:
+    env = WarehouseBatch("small", num_envs=2)
+    env.reset(seed=3)
+    for _ in range(6):
+        env.step(np.zeros((2, env.n_agents), dtype=np.int64))  # everybody stops
+    assert (env.stalled_steps() == 6).all()
+    saved = env.state_dict()
+    other = WarehouseBatch("small", num_envs=2)
+    other.load_state_dict(saved)
+    np.testing.assert_array_equal(other.stalled_steps(), env.stalled_steps())
+    old = {k: v for k, v in saved.items() if k != "stalled"}  # a dict from before it existed
+    other.load_state_dict(old)
+    assert (other.stalled_steps() == 0).all()
+    with pytest.raises(ValueError, match="stalled"):
+        other.load_state_dict({**saved, "stalled": np.zeros((3, 3), dtype=np.int64)})
+    with pytest.raises(ValueError):
+        env.stalled_steps()[0, 0] = 1  # read-only
