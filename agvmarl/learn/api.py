@@ -83,17 +83,23 @@ class TrainedRun:
             )
         return moved
 
-    def policy(self) -> LearnedPolicy:
+    def policy(self, unstick_after: int | None = None) -> LearnedPolicy:
+        """The greedy policy; ``unstick_after`` overrides the run's ``eval_unstick_after``."""
         return LearnedPolicy(
             self.agent,
             name=self.config.algo,
             device=self.device,
-            unstick_after=self.config.eval_unstick_after,
+            unstick_after=self.config.eval_unstick_after
+            if unstick_after is None
+            else unstick_after,
         )
 
-    def evaluate(self, episodes: int = 5, seed: int | None = None) -> EvalResult:
+    def evaluate(
+        self, episodes: int = 5, seed: int | None = None, unstick_after: int | None = None
+    ) -> EvalResult:
         """``episodes`` greedy episodes in one batch (seeds disjoint from training ones
-        unless ``seed`` is given: then ``seed .. seed+episodes-1``)."""
+        unless ``seed`` is given: then ``seed .. seed+episodes-1``); ``unstick_after``
+        overrides the run's ``eval_unstick_after``."""
         episodes = check_count(episodes, "episodes")
         if seed is not None:
             seed = check_seed(seed)
@@ -103,7 +109,8 @@ class TrainedRun:
             else rundir.eval_seeds(self.config.seed, rundir.FINAL_EVAL_EPISODE, episodes)
         )
         torch.set_num_threads(self.config.torch_threads())
-        return evaluate(self.policy(), self.env.make, episodes, seeds, max_steps=EVAL_MAX_STEPS)
+        policy = self.policy(unstick_after)
+        return evaluate(policy, self.env.make, episodes, seeds, max_steps=EVAL_MAX_STEPS)
 
     def __repr__(self) -> str:
         return f"TrainedRun({str(self.path)!r}, algo={self.config.algo!r}, env={self.env.name!r})"

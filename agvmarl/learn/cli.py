@@ -90,6 +90,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="env.KEY=VALUE",
         help="warehouse option for the evaluation, e.g. --set env.max_steps=1000",
     )
+    e.add_argument(
+        "--unstick-after",
+        type=int,
+        default=None,
+        metavar="STEPS",
+        help="an AGV that has not moved for STEPS steps samples from its policy instead of "
+        "the argmax (default: the run's eval_unstick_after; 0: always greedy)",
+    )
     e.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
     e.set_defaults(func=run_eval)
 
@@ -360,7 +368,7 @@ def run_eval(args: argparse.Namespace) -> int:
         options[option] = value
     if args.layout is not None or options:
         run = run.on(args.layout or run.config.layout, options)
-    result = run.evaluate(episodes=args.episodes, seed=args.seed)
+    result = run.evaluate(episodes=args.episodes, seed=args.seed, unstick_after=args.unstick_after)
     if args.json:
         print(
             json.dumps(

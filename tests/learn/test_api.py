@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import agvmarl
@@ -69,6 +70,14 @@ def test_train_on_our_env_returns_a_run_with_spec_metrics(tmp_path: Path) -> Non
     } <= set(result.mean)
     assert result.mean["collisions"] == 0
     assert load_run(tmp_path / "r").config.mixer == "none"
+    # Sampling where an AGV stood still changes the episodes, and only when asked for.
+    same = run.evaluate(episodes=2, seed=50)
+    np.testing.assert_equal(run.evaluate(2, seed=50, unstick_after=0).episodes, same.episodes)
+    unstuck = run.evaluate(episodes=2, seed=50, unstick_after=1)
+    assert unstuck.mean["collisions"] == 0
+    assert [e["episode_reward"] for e in unstuck.episodes] != [
+        e["episode_reward"] for e in same.episodes
+    ]
     # And through agvmarl.experiments.sources.load_policy (what heat maps and replays use).
     from agvmarl.experiments.sources import load_policy
     from agvmarl.sim.episodes import evaluate

@@ -94,6 +94,13 @@ def test_a_bad_device_is_not_blamed_on_the_checkpoint(
         assert "finds no CUDA GPU" in err
 
 
+def test_eval_refuses_a_negative_unstick_after(
+    run_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    err = _error(["eval", str(run_dir), "--episodes", "1", "--unstick-after", "-2"], capsys)
+    assert "unstick_after must be an integer >= 0, got -2" in err
+
+
 def test_eval_with_another_view_size_is_refused(
     run_dir: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
