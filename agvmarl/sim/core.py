@@ -542,12 +542,20 @@ class WarehouseBatch:
                 explore = rng.random((B, N)) < epsilon
                 noise = rng.random((B, N, N_ACTIONS))
             scores = np.where(explore[..., None], noise, scores)
-        if self.commit_order.follows_intents:
-            cand, ok = masks.reachable(
-                self.grid, self.pos, self.heading, self.loaded, self.shelf, self.status
-            )
-            self._follow_intents(intended_cells(cand, ok, scores))
         jit = kernels.compiled()
+        if self.commit_order.follows_intents:
+            if jit is not None:
+                g = self.grid
+                dest = jit.intended_cells(
+                    g.cand_table, g.passable, self.shelf, self.pos, self.heading,
+                    self.loaded, self.status, np.ascontiguousarray(scores, dtype=np.float64),
+                )  # fmt: skip
+            else:
+                cand, ok = masks.reachable(
+                    self.grid, self.pos, self.heading, self.loaded, self.shelf, self.status
+                )
+                dest = intended_cells(cand, ok, scores)
+            self._follow_intents(dest)
         if jit is None:
             actions, found, final = masks.best_actions(self._moves(), scores, return_masks)
         else:

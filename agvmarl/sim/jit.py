@@ -616,3 +616,54 @@ def send_idle_home(return_purpose, seeds, episode, t, chargers, is_charger, occu
             for j in range(N):
                 if target[b, j] >= 0:
                     taken[target[b, j]] = False
+
+
+# ---------------------------------------------------------------------- commit orders
+@kernel
+def intended_cells(cand_table, passable, shelf, pos, heading, loaded, status, scores):
+    """:func:`agvmarl.sim.order.intended_cells` of :func:`agvmarl.sim.masks.reachable`'s
+    ``(cand, ok)``: ``(B, N)`` cell of each AGV's best-scoring action that the layout allows
+    (first best on ties, as ``argmax``)."""
+    B, N = pos.shape
+    out = np.empty((B, N), dtype=np.int64)
+    for b in range(B):
+        for i in range(N):
+            row = pos[b, i] * 4 + heading[b, i]
+            best, best_cell = scores[b, i, STOP], pos[b, i]
+            if status[b, i] != PICKING:
+                for a in range(1, 5):
+                    c = cand_table[row, a]
+                    if not passable[c] or (loaded[b, i] and shelf[b, c]):
+                        continue
+                    if scores[b, i, a] > best:
+                        best, best_cell = scores[b, i, a], c
+            out[b, i] = best_cell
+    return out
+
+
+@kernel
+def leaders_order(dest, pos, occupant, tie):
+    """:class:`agvmarl.sim.order.LeadersFirst`'s order: ``(B, N)`` agents sorted by
+    :func:`~agvmarl.sim.order.chain_depth` of ``dest``, then by ``tie`` (distinct keys per
+    env, smaller first)."""
+    B, N = pos.shape
+    order = np.empty((B, N), dtype=np.int64)
+    leader = np.empty(N, dtype=np.int64)
+    key = np.empty(N, dtype=np.int64)
+    tie_rank = np.empty(N, dtype=np.int64)
+    for b in range(B):
+        for i in range(N):
+            ahead = occupant[b, dest[b, i]]
+            leader[i] = ahead if (dest[b, i] != pos[b, i] and ahead >= 0) else -1
+        tie_order = np.argsort(tie[b])
+        for k in range(N):
+            tie_rank[tie_order[k]] = k
+        for i in range(N):
+            # Walk the chain of leaders: its length, or N where it runs into a cycle.
+            depth, j = 0, leader[i]
+            while j >= 0 and depth < N:
+                depth += 1
+                j = leader[j]
+            key[i] = depth * N + tie_rank[i]
+        order[b] = np.argsort(key)
+    return order

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agvmarl.sim import kernels
 from agvmarl.sim.grid import STOP
 from agvmarl.sim.state import WarehouseState
 
@@ -97,9 +98,14 @@ class LeadersFirst(RandomOrder):
         return rank
 
     def refine(self, env: WarehouseState, dest: np.ndarray, rank: np.ndarray) -> np.ndarray:
+        ties = self.ties(env, rank)
+        jit = kernels.compiled()
+        if jit is not None:
+            compiled: np.ndarray = jit.leaders_order(dest, env.pos, env.occupancy(), ties)
+            return compiled
         depth = chain_depth(dest, env.pos, env.occupancy())
         n = env.pos.shape[1]
-        tie = np.argsort(np.argsort(self.ties(env, rank), axis=1, kind="stable"), axis=1)
+        tie = np.argsort(np.argsort(ties, axis=1, kind="stable"), axis=1)
         order: np.ndarray = np.argsort(depth * n + tie, axis=1, kind="stable")
         return order
 

@@ -39,6 +39,16 @@ CASES = [
         "choose",
         60,
     ),
+    (
+        "leaders-small",
+        "small",
+        None,
+        3,
+        {"agent_order": "leaders-oldest", "observation": "priority"},
+        "choose",
+        60,
+    ),
+    ("leaders-large-raw", "large", None, 2, {"agent_order": "leaders"}, "raw", 60),
     ("pibt-small", "small", None, 2, {}, "pibt", 60),
     ("greedy-large", "large", None, 1, {"idle": "return"}, "greedy", 40),
     ("big-500", None, BIG, 1, {}, "choose", 4),
@@ -74,7 +84,7 @@ def _trajectory(case: tuple, backend: str) -> list[np.ndarray]:
             order = None
             if controller == "choose":
                 actions, masks = env.choose(rng.normal(size=(B, N, 5)).astype(np.float32))
-                seen += [actions, masks]
+                seen += [actions, masks, env.order.copy()]  # the order the intents made
                 seen.append(env.choose(rng.integers(0, 3, (B, N, 5)), epsilon=0.3)[0])
             elif controller in ("raw", "raw-order"):
                 actions = rng.integers(0, 5, (B, N))
