@@ -67,7 +67,7 @@ def main() -> None:
         order = None if spec.startswith("planner:") else args.order
         result = budget(spec, args.layout, args.episodes, args.seed, order)
         shares = result["shares"]
-        stop = sum(v["stop"] for k, v in shares.items() if k != "PICKING")
+        stop = sum(v["stop"] for k, v in shares.items() if k not in ("PICKING", "WAITING"))
         away = sum(v["away"] for v in shares.values())
         row = {
             "controller": spec,

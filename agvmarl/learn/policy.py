@@ -20,6 +20,7 @@ from agvmarl.learn.config import TrainConfig
 from agvmarl.learn.learner import build_agent
 from agvmarl.learn.networks import AgentNetwork
 from agvmarl.learn.rollout import greedy_q
+from agvmarl.sim.episodes import policy_uniform
 
 # A greedy evaluation episode that has not ended after this many steps is cut there (an
 # environment that never ends its episodes must not hang a run).
@@ -37,11 +38,12 @@ class LearnedPolicy:
     environments are independent, so the results equal K separate evaluations.
     ``net_time`` and ``net_cpu`` accumulate the wall and CPU seconds spent in the networks.
 
-    ``unstick_after``: an agent that has stood still for this many steps (the env's
-    ``stalled_steps()``) takes a sample of ``softmax(scores)`` (the Gumbel-max trick, a
-    generator seeded with ``seed`` at each :meth:`reset`) instead of the argmax; a
-    deterministic policy can otherwise stay in a gridlock to the end of the episode. 0 (the
-    default) keeps every decision greedy.
+    ``unstick_after``: an agent that has stood still with a target for this many steps (the
+    env's ``stalled_steps()``) takes a sample of ``softmax(scores)`` instead of the argmax;
+    a deterministic policy can otherwise stay in a gridlock to the end of the episode. The
+    Gumbel noise is counter-based (:func:`~agvmarl.sim.episodes.policy_uniform` of ``seed``
+    and each environment's seed, episode and step), so environment b's episode does not
+    depend on the batch it plays in. 0 (the default) keeps every decision greedy.
 
     ``threads``: torch's intra-op threads while it plays, set at each :meth:`reset` (None
     leaves torch's setting alone). A run's policy gets the run's ``threads`` (default 1):
@@ -58,11 +60,14 @@ class LearnedPolicy:
         unstick_after: int = 0,
         seed: int = 0,
     ) -> None:
-        if not isinstance(unstick_after, int) or unstick_after < 0:
+        if (
+            isinstance(unstick_after, bool)
+            or not isinstance(unstick_after, int | np.integer)
+            or unstick_after < 0
+        ):
             raise ConfigError(f"unstick_after must be an integer >= 0, got {unstick_after!r}")
-        self.unstick_after = unstick_after
+        self.unstick_after = int(unstick_after)
         self.seed = seed
-        self._rng = np.random.default_rng(seed)
         self.agents = [a.eval() for a in ([agent] if isinstance(agent, AgentNetwork) else agent)]
         self.agent = self.agents[0]
         self.name = name
@@ -83,13 +88,16 @@ class LearnedPolicy:
             raise ValueError(
                 f"{env.num_envs} environments do not split evenly over {len(self.agents)} networks"
             )
-        if self.unstick_after and not callable(getattr(env, "stalled_steps", None)):
+        if self.unstick_after and not (
+            callable(getattr(env, "stalled_steps", None))
+            and all(hasattr(env, name) for name in ("seeds", "episode", "t"))
+        ):
             raise ConfigError(
                 f"unstick_after={self.unstick_after} needs an environment that reports how "
-                f"long each agent has stood still (stalled_steps()); {type(env).__name__} "
-                "does not (set eval_unstick_after=0)"
+                "long each agent has stood still (stalled_steps()) and counts its seeds, "
+                f"episodes and steps (seeds, episode, t); {type(env).__name__} does not "
+                "(set eval_unstick_after=0)"
             )
-        self._rng = np.random.default_rng(self.seed)
         if self.threads is not None and torch.get_num_threads() != self.threads:
             torch.set_num_threads(self.threads)
         per = env.num_envs // len(self.agents)
@@ -121,8 +129,9 @@ class LearnedPolicy:
         if self.unstick_after:
             stuck = np.asarray(env.stalled_steps()) >= self.unstick_after  # (B, N)
             if stuck.any():
-                noise = self._rng.gumbel(size=scores.shape).astype(scores.dtype)
-                scores = np.where(stuck[..., None], scores + noise, scores)
+                u = policy_uniform(env, self.seed, "unstick", scores.shape[1:])  # (B, N, A)
+                noise = -np.log(-np.log(np.maximum(u, 1e-300)))  # Gumbel(0, 1)
+                scores = np.where(stuck[..., None], scores + noise.astype(scores.dtype), scores)
         actions, _ = env.choose(scores)
         return actions, None
 

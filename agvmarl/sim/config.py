@@ -49,8 +49,8 @@ class WarehouseConfig:
     max_steps: int = opt(500, "steps of an episode (then it is truncated)")
     agent_order: str = opt(
         "random",
-        "commit order of a step (sim.order.ORDERS): random (drawn every step), fixed (agent "
-        "index), leaders (random, then whoever enters another AGV's cell commits after it)",
+        f"commit order of a step (sim.order.ORDERS): {', '.join(ORDERS)}; random: drawn every "
+        "step (SPEC), leaders*: an AGV that enters another's cell commits after it",
     )
     idle: Literal["stay", "return"] = opt(
         "stay", "AGVs without a task: stay, or return to a free charging cell"

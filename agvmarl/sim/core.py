@@ -630,7 +630,8 @@ class WarehouseBatch:
         old_shelf_under = self.shelf.reshape(-1)[final + self._env_offset]
         status_before = self.status.copy()
         moved = final != old_pos
-        self._stalled = np.where(moved, 0, self._stalled + 1)
+        # Only an AGV with a target waits (a picking or task-less AGV stands by design).
+        self._stalled = np.where(moved | ~had_target, 0, self._stalled + 1)
         move_dir = MOVE_DIR[self.heading, actions]
         self.heading = np.where(moved, move_dir, self.heading)
         self.pos = final
@@ -704,7 +705,8 @@ class WarehouseBatch:
         self.rank = np.argsort(self.order, axis=1)
 
     def stalled_steps(self) -> np.ndarray:
-        """``(B, N)`` steps since each AGV last moved (0 right after a move and at reset).
+        """``(B, N)`` steps each AGV has stood still while it had a target (0 after a move,
+        at reset, and while it has no target: waiting for a task or picking).
 
         Read-only; what a controller needs to notice that it is stuck (e.g. the learners'
         ``eval_unstick_after``)."""

@@ -655,7 +655,7 @@ def leaders_order(dest, pos, occupant, tie):
         for i in range(N):
             ahead = occupant[b, dest[b, i]]
             leader[i] = ahead if (dest[b, i] != pos[b, i] and ahead >= 0) else -1
-        tie_order = np.argsort(tie[b])
+        tie_order = np.argsort(tie[b], kind="mergesort")  # stable, as the reference
         for k in range(N):
             tie_rank[tie_order[k]] = k
         for i in range(N):
@@ -665,5 +665,5 @@ def leaders_order(dest, pos, occupant, tie):
                 depth += 1
                 j = leader[j]
             key[i] = depth * N + tie_rank[i]
-        order[b] = np.argsort(key)
+        order[b] = np.argsort(key, kind="mergesort")
     return order

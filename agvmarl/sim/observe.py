@@ -27,6 +27,7 @@ import numpy as np
 
 from agvmarl.sim import kernels
 from agvmarl.sim.grid import Grid, TargetDistances
+from agvmarl.sim.order import oldest_first_keys
 from agvmarl.sim.state import WarehouseState
 from agvmarl.sim.tasks import PICKING
 
@@ -409,8 +410,9 @@ class NeighbourView(RelativeView):
 
 class PriorityView(NeighbourView):
     """:class:`RelativeView` plus where the other AGVs in view stand, split by who goes first:
-    channel 2 is 1 on the cells of AGVs whose current leg started earlier than the
-    observer's (ties: earlier in the step's drawn commit order), channel 3 on the others'.
+    channel 2 is 1 on the cells of AGVs that go before the observer in the ``leaders-oldest``
+    priority (:func:`~agvmarl.sim.order.oldest_first_keys`: on a leg that started earlier;
+    ties by the step's drawn commit order), channel 3 on the others'.
 
     That is the priority of the ``leaders-oldest`` commit order and of the planners
     (:mod:`agvmarl.sim.order`): an AGV sees whom it should make way for and who makes way
@@ -420,7 +422,7 @@ class PriorityView(NeighbourView):
 
     def __call__(self, env: WarehouseState, out: np.ndarray | None = None) -> np.ndarray:
         out = self._relative_planes(env, out)
-        key = env.metrics.leg_start * env.n_agents + env.drawn_rank  # (B, N): smaller first
+        key = oldest_first_keys(env, env.drawn_rank)  # (B, N): smaller goes first
         first = key[:, None, :] < key[:, :, None]  # (B, i, j): j goes before i
         self._paint_others(env, out, 2, env.pos, first)
         self._paint_others(env, out, 3, env.pos, ~first)

@@ -22,6 +22,7 @@ import numpy as np
 from agvmarl.sim import kernels
 from agvmarl.sim.grid import STOP
 from agvmarl.sim.state import WarehouseState
+from agvmarl.sim.tasks import TO_PSE, TO_SHELF, TO_STORAGE
 
 
 class CommitOrder:
@@ -110,14 +111,25 @@ class LeadersFirst(RandomOrder):
         return order
 
 
+def oldest_first_keys(env: WarehouseState, rank: np.ndarray) -> np.ndarray:
+    """``(B, N)`` distinct keys, smaller first: AGVs on a leg (TO_SHELF, TO_PSE, TO_STORAGE)
+    by the step their leg started, earliest first, then the others (waiting, picking, going
+    home); ties by ``rank``, the step's drawn order. The planners' priority
+    (:mod:`agvmarl.planners.whca`), shared by ``leaders-oldest`` and the ``priority``
+    observation."""
+    on_leg = (env.status == TO_SHELF) | (env.status == TO_PSE) | (env.status == TO_STORAGE)
+    start = np.where(on_leg, env.metrics.leg_start, (env.t + 1)[:, None])
+    keys: np.ndarray = start * env.pos.shape[1] + rank
+    return keys
+
+
 class LeadersOldestFirst(LeadersFirst):
-    """:class:`LeadersFirst` whose ties go to the AGV whose current leg started earliest (the
-    planners' priority, :mod:`agvmarl.planners.whca`), then to the random permutation: of
-    two AGVs that want the same free cell, the one on the way longer gets it."""
+    """:class:`LeadersFirst` whose ties go to the AGV whose current leg started earliest
+    (:func:`oldest_first_keys`), then to the random permutation: of two AGVs that want the
+    same free cell, the one on the way longer gets it."""
 
     def ties(self, env: WarehouseState, rank: np.ndarray) -> np.ndarray:
-        leg_start: np.ndarray = env.metrics.leg_start
-        return leg_start * env.pos.shape[1] + rank
+        return oldest_first_keys(env, rank)
 
 
 def intended_cells(cand: np.ndarray, ok: np.ndarray, scores: np.ndarray) -> np.ndarray:

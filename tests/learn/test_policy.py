@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from agvmarl.errors import ConfigError
 from agvmarl.learn.config import resolve_config
 from agvmarl.learn.envs import env_factory
 from agvmarl.learn.learner import build_agent
@@ -50,7 +51,7 @@ def _play(policy: LearnedPolicy, env, steps: int) -> int:  # type: ignore[no-unt
         actions, _ = policy.act(env)
         env.step(actions)
         moves += int((env.pos != before).sum())
-        assert ((env.stalled_steps() == 0) == (env.pos != before)).all()
+        assert (env.stalled_steps()[env.pos != before] == 0).all()
     return moves
 
 
@@ -62,12 +63,17 @@ def test_unstick_samples_for_agents_that_stood_still() -> None:
     assert _play(LearnedPolicy(agent), env, 12) == 0  # greedy: STOP for ever
     unstuck = _play(LearnedPolicy(agent, unstick_after=2), env, 12)
     assert unstuck > 0
-    # Reproducible: the generator restarts at every reset.
+    # Reproducible, and environment b plays as it would alone (counter-based noise).
     assert _play(LearnedPolicy(agent, unstick_after=2), env, 12) == unstuck
+    alone = evaluate(LearnedPolicy(agent, unstick_after=2), spec.make, 1, [11])
+    batch = evaluate(LearnedPolicy(agent, unstick_after=2), spec.make, 3, [10, 11, 12])
+    np.testing.assert_equal(alone.episodes[0], batch.episodes[1])
+    with pytest.raises(ConfigError, match="unstick_after"):
+        LearnedPolicy(agent, unstick_after=True)  # type: ignore[arg-type]
+    assert LearnedPolicy(agent, unstick_after=np.int64(3)).unstick_after == 3
 
 
 def test_unstick_needs_an_environment_that_reports_stalled_agents() -> None:
-    from agvmarl.errors import ConfigError
     from agvmarl.learn.envs import ParallelEnvBatch
 
     from .toyenv import CueEnv

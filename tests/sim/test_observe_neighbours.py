@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from agvmarl.sim.core import WarehouseBatch
-from agvmarl.sim.tasks import PICKING
+from agvmarl.sim.tasks import PICKING, TO_PSE, TO_SHELF, TO_STORAGE
 
 # Grid offset (d_row, d_col) -> view (row, col) offset for an AGV heading N, E, S, W: the
 # heading is the view's row 0 (up), so what lies ahead is at row -1.
@@ -103,7 +103,9 @@ def _priority_reference(batch: WarehouseBatch) -> np.ndarray:
     v = batch.obs_shape[-1]
     p = v // 2
     cols = batch.grid.cols
-    start, rank = batch.metrics.leg_start, batch.drawn_rank
+    rank = batch.drawn_rank
+    on_leg = np.isin(batch.status, (TO_SHELF, TO_PSE, TO_STORAGE))
+    start = np.where(on_leg, batch.metrics.leg_start, batch.t[:, None] + 1)  # the rest last
     ref = np.zeros((B, N, 2, v, v), dtype=np.float32)
     for b in range(B):
         for i in range(N):

@@ -12,6 +12,7 @@ from agvmarl.pettingzoo_env import env as aec_env
 from agvmarl.pettingzoo_env import parallel_env
 from agvmarl.sim.core import MOVE_DIR, N_ACTIONS, WarehouseBatch
 from agvmarl.sim.order import LeadersFirst, LeadersOldestFirst, chain_depth, intended_cells
+from agvmarl.sim.tasks import PICKING, TO_SHELF, WAITING
 
 EAST = 1  # directions N, E, S, W = 0..3
 
@@ -26,10 +27,14 @@ def _occupant(pos: np.ndarray, cells: int) -> np.ndarray:
 class _Env:
     """What the orders read of a warehouse."""
 
-    def __init__(self, pos: list[int], leg_start: list[int] | None = None) -> None:
+    def __init__(
+        self, pos: list[int], leg_start: list[int] | None = None, status: list[int] | None = None
+    ) -> None:
         self.pos = np.array([pos])
         self._occ = _occupant(self.pos, 20)
         self.metrics = type("M", (), {"leg_start": np.array([leg_start or [0] * len(pos)])})()
+        self.status = np.array([status or [TO_SHELF] * len(pos)])
+        self.t = np.array([50])
 
     def occupancy(self) -> np.ndarray:
         return self._occ
@@ -76,6 +81,14 @@ def test_oldest_leg_first_among_agvs_of_the_same_depth() -> None:
         order = _refine(LeadersOldestFirst(), env, [9, 8, 9, 15], drawn)
         assert order.index(2) < order.index(0) < order.index(1), (drawn, order)
         assert order[:2] == ([2, 3] if drawn[0] == 0 else [3, 2]), (drawn, order)
+
+
+def test_agvs_without_a_leg_come_after_those_on_one() -> None:
+    # AGV 0 waits for a task (its last leg started at step 1), AGV 1 picks, AGV 2 is on a
+    # leg since step 30: AGV 2 first, then the others in the drawn order.
+    env = _Env([3, 6, 9], leg_start=[1, 2, 30], status=[WAITING, PICKING, TO_SHELF])
+    assert _refine(LeadersOldestFirst(), env, [3, 6, 10], [0, 1, 2]) == [2, 0, 1]
+    assert _refine(LeadersOldestFirst(), env, [3, 6, 10], [1, 0, 2]) == [2, 1, 0]
 
 
 def test_intents_are_the_best_action_the_layout_allows() -> None:

@@ -111,7 +111,7 @@ def test_stalled_steps_survive_a_state_dict_and_old_dicts_load() -> None:
     env.reset(seed=3)
     for _ in range(6):
         env.step(np.zeros((2, env.n_agents), dtype=np.int64))  # everybody stops
-    assert (env.stalled_steps() == 6).all()
+    assert (env.stalled_steps() == 6).all()  # every AGV has a task: all wait
     saved = env.state_dict()
     other = WarehouseBatch("small", num_envs=2)
     other.load_state_dict(saved)
