@@ -12,10 +12,10 @@ own order), so the rows are paired episode by episode.
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
 
 import numpy as np
+from rows import write_rows  # benchmarks/rows.py
 
 from agvmarl.experiments.sources import resolve
 from agvmarl.learn.api import load_run
@@ -58,12 +58,7 @@ def main() -> None:
             d = np.array([e["deliveries"] for e in result.episodes])
             rows.append(summary(str(run_dir), mode, d))
             print(rows[-1], flush=True)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with args.out.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    print(f"wrote {args.out}")
+    write_rows(args.out, rows)
 
 
 if __name__ == "__main__":

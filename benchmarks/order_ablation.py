@@ -13,12 +13,12 @@ comes before its leader's). A learned run only scores actions, so the warehouse'
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rows import write_rows  # benchmarks/rows.py
 
 from agvmarl.experiments.sources import resolve
 from agvmarl.sim.episodes import evaluate
@@ -79,12 +79,7 @@ def main() -> None:
         src = resolve(run, args.layout)
         for order in ORDERS:
             measure(run, src.policy, src.layout, src.config, order)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with args.out.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    print(f"wrote {args.out}")
+    write_rows(args.out, rows)
 
 
 if __name__ == "__main__":

@@ -14,11 +14,11 @@ w)`` times one with waste w. Learned runs play under their own warehouse options
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 from pathlib import Path
 
 import numpy as np
+from rows import write_rows  # benchmarks/rows.py
 
 from agvmarl.experiments.sources import resolve
 from agvmarl.sim.core import WarehouseBatch
@@ -85,12 +85,7 @@ def main() -> None:
         rows.append(row)
         print({k: row[k] for k in list(row)[:6]}, flush=True)
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        with args.out.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
-        print(f"wrote {args.out}")
+        write_rows(args.out, rows)
 
 
 if __name__ == "__main__":
