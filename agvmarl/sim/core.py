@@ -56,7 +56,7 @@ from agvmarl.sim.grid import (
 from agvmarl.sim.layout import Layout, load_layout
 from agvmarl.sim.metrics import SCALAR_METRICS, EpisodeMetrics, count_collisions
 from agvmarl.sim.observe import OBSERVATIONS, STATES
-from agvmarl.sim.order import ORDERS, intended_cells
+from agvmarl.sim.order import ORDERS, best_allowed_cells
 from agvmarl.sim.rewards import REWARDS, Move
 from agvmarl.sim.rng import Draw, keys, uniform
 from agvmarl.sim.tasks import (
@@ -544,18 +544,7 @@ class WarehouseBatch:
             scores = np.where(explore[..., None], noise, scores)
         jit = kernels.compiled()
         if self.commit_order.follows_intents:
-            if jit is not None:
-                g = self.grid
-                dest = jit.intended_cells(
-                    g.cand_table, g.passable, self.shelf, self.pos, self.heading,
-                    self.loaded, self.status, np.ascontiguousarray(scores, dtype=np.float64),
-                )  # fmt: skip
-            else:
-                cand, ok = masks.reachable(
-                    self.grid, self.pos, self.heading, self.loaded, self.shelf, self.status
-                )
-                dest = intended_cells(cand, ok, scores)
-            self._follow_intents(dest)
+            self._follow_intents(best_allowed_cells(self, scores))
         if jit is None:
             actions, found, final = masks.best_actions(self._moves(), scores, return_masks)
         else:
@@ -598,23 +587,18 @@ class WarehouseBatch:
                 self._moves_cache = None
                 self._chosen = None  # choose() decided under the old order
             self.order = order
-        elif self.commit_order.follows_intents:
-            chosen = self._chosen
-            if not (
-                chosen is not None
-                and chosen[0] == self._version
-                and np.array_equal(chosen[1], actions)
-            ):
-                cand = self.grid.cand_table[self.pos * 4 + self.heading]  # (B, N, 5)
-                self._follow_intents(np.take_along_axis(cand, actions[..., None], -1)[..., 0])
+        elif self.commit_order.follows_intents and not self._just_chosen(actions):
+            # The intents are the actions' own cells.
+            cand = self.grid.cand_table[self.pos * 4 + self.heading]  # (B, N, 5)
+            self._follow_intents(np.take_along_axis(cand, actions[..., None], -1)[..., 0])
 
         # 1. Sequential validity: the fixed point of masks.final_cells (exact, SPEC §4).
         jit = kernels.compiled()
         state = self._kernel_state() if jit is not None else None  # also builds self._occ
         moves = self._moves() if jit is None else None
-        chosen = self._chosen
-        if chosen is not None and chosen[0] == self._version and np.array_equal(chosen[1], actions):
-            valid, final = np.ones((B, N), dtype=bool), chosen[2]  # from choose(): all valid
+        if self._just_chosen(actions):
+            assert self._chosen is not None
+            valid, final = np.ones((B, N), dtype=bool), self._chosen[2]  # choose(): all valid
         elif moves is not None:
             final, valid = masks.final_cells(moves, actions)
         else:
@@ -673,6 +657,13 @@ class WarehouseBatch:
     def _refresh_distances(self) -> None:
         for table in self.distances.values():
             table.update(self.target, self.loaded)
+
+    def _just_chosen(self, actions: np.ndarray) -> bool:
+        """``actions`` are the ones :meth:`choose` returned for this state and order."""
+        chosen = self._chosen
+        return (
+            chosen is not None and chosen[0] == self._version and np.array_equal(chosen[1], actions)
+        )
 
     def _follow_intents(self, dest: np.ndarray) -> None:
         """Re-sort the step's drawn order given each AGV's intended cell ``dest`` ``(B, N)``

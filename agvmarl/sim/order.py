@@ -21,6 +21,7 @@ import numpy as np
 
 from agvmarl.sim import kernels
 from agvmarl.sim.grid import STOP
+from agvmarl.sim.masks import reachable
 from agvmarl.sim.state import WarehouseState
 from agvmarl.sim.tasks import TO_PSE, TO_SHELF, TO_STORAGE
 
@@ -146,6 +147,21 @@ def intended_cells(cand: np.ndarray, ok: np.ndarray, scores: np.ndarray) -> np.n
     best = np.where(allowed, scores, -np.inf).argmax(axis=-1)
     cells: np.ndarray = np.take_along_axis(cand, best[..., None], axis=-1)[..., 0]
     return cells
+
+
+def best_allowed_cells(env: WarehouseState, scores: np.ndarray) -> np.ndarray:
+    """``(B, N)`` intended cells for ``choose(scores)``: :func:`intended_cells` of
+    :func:`agvmarl.sim.masks.reachable` (compiled: ``jit.intended_cells``, the same)."""
+    g = env.grid
+    jit = kernels.compiled()
+    if jit is not None:
+        cells: np.ndarray = jit.intended_cells(
+            g.cand_table, g.passable, env.shelf, env.pos, env.heading, env.loaded, env.status,
+            np.ascontiguousarray(scores, dtype=np.float64),
+        )  # fmt: skip
+        return cells
+    cand, ok = reachable(g, env.pos, env.heading, env.loaded, env.shelf, env.status)
+    return intended_cells(cand, ok, scores)
 
 
 # The ``agent_order`` option: name -> commit order class.

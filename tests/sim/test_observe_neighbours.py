@@ -49,23 +49,26 @@ def _reference(batch: WarehouseBatch) -> np.ndarray:
     """``(B, N, 2, v, v)``: channels 2 and 3 built one AGV pair at a time."""
     B, N = batch.pos.shape
     v = batch.obs_shape[-1]
-    p = v // 2
-    cols = batch.grid.cols
     ref = np.zeros((B, N, 2, v, v), dtype=np.float32)
     for b in range(B):
         intents = [_intended(batch, b, j) for j in range(N)]
         for i in range(N):
-            ri, ci = divmod(int(batch.pos[b, i]), cols)
-            to_view = _FRAME[int(batch.heading[b, i])]
             for j in range(N):
-                if j == i:
-                    continue
-                for ch, cell in ((0, intents[j]), (1, int(batch.pos[b, j]))):
-                    rj, cj = divmod(cell, cols)
-                    vr, vc = to_view(rj - ri, cj - ci)
-                    if abs(vr) <= p and abs(vc) <= p:
-                        ref[b, i, ch, p + vr, p + vc] = 1.0
+                if j != i:
+                    _mark(batch, ref[b, i, 0], b, i, intents[j])
+                    _mark(batch, ref[b, i, 1], b, i, int(batch.pos[b, j]))
     return ref
+
+
+def _mark(batch: WarehouseBatch, plane: np.ndarray, b: int, i: int, cell: int) -> None:
+    """Set ``cell`` in AGV i's ``(v, v)`` view ``plane`` (its heading is row 0) if in view."""
+    p = plane.shape[-1] // 2
+    cols = batch.grid.cols
+    ri, ci = divmod(int(batch.pos[b, i]), cols)
+    rj, cj = divmod(cell, cols)
+    vr, vc = _FRAME[int(batch.heading[b, i])](rj - ri, cj - ci)
+    if abs(vr) <= p and abs(vc) <= p:
+        plane[p + vr, p + vc] = 1.0
 
 
 def test_neighbour_channels_match_the_literal_reference() -> None:
@@ -101,24 +104,16 @@ def _priority_reference(batch: WarehouseBatch) -> np.ndarray:
     older leg, or the same leg start and earlier in the drawn order) and 3 (the others)."""
     B, N = batch.pos.shape
     v = batch.obs_shape[-1]
-    p = v // 2
-    cols = batch.grid.cols
     rank = batch.drawn_rank
     on_leg = np.isin(batch.status, (TO_SHELF, TO_PSE, TO_STORAGE))
     start = np.where(on_leg, batch.metrics.leg_start, batch.t[:, None] + 1)  # the rest last
     ref = np.zeros((B, N, 2, v, v), dtype=np.float32)
     for b in range(B):
         for i in range(N):
-            ri, ci = divmod(int(batch.pos[b, i]), cols)
-            to_view = _FRAME[int(batch.heading[b, i])]
             for j in range(N):
-                if j == i:
-                    continue
-                first = (start[b, j], rank[b, j]) < (start[b, i], rank[b, i])
-                rj, cj = divmod(int(batch.pos[b, j]), cols)
-                vr, vc = to_view(rj - ri, cj - ci)
-                if abs(vr) <= p and abs(vc) <= p:
-                    ref[b, i, 0 if first else 1, p + vr, p + vc] = 1.0
+                if j != i:
+                    first = (start[b, j], rank[b, j]) < (start[b, i], rank[b, i])
+                    _mark(batch, ref[b, i, 0 if first else 1], b, i, int(batch.pos[b, j]))
     return ref
 
 
