@@ -95,8 +95,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=None,
         metavar="STEPS",
-        help="an AGV that has not moved for STEPS steps samples from its policy instead of "
-        "the argmax (default: the run's eval_unstick_after; 0: always greedy)",
+        help="an AGV that has come no closer to its target for STEPS steps samples from its "
+        "policy instead of the argmax (default: the run's eval_unstick_after; 0: greedy)",
     )
     e.add_argument("--json", action="store_true", help="print per-episode metrics as JSON")
     e.set_defaults(func=run_eval)

@@ -116,7 +116,8 @@ class TrainConfig:
     eval_episodes: int = opt(5, "greedy episodes per evaluation (SPEC §8)")
     eval_unstick_after: int = opt(
         0,
-        "at test time an agent that has not moved for this many steps samples from "
+        "at test time an agent that has come no closer to its target for this many steps "
+        "samples from "
         "softmax(scores) instead of the argmax (breaks the gridlocks of a deterministic "
         "policy; needs env.stalled_steps()); 0: always the argmax (SPEC §8)",
     )

@@ -38,9 +38,10 @@ class LearnedPolicy:
     environments are independent, so the results equal K separate evaluations.
     ``net_time`` and ``net_cpu`` accumulate the wall and CPU seconds spent in the networks.
 
-    ``unstick_after``: an agent that has stood still with a target for this many steps (the
-    env's ``stalled_steps()``) takes a sample of ``softmax(scores)`` instead of the argmax;
-    a deterministic policy can otherwise stay in a gridlock to the end of the episode. The
+    ``unstick_after``: an agent that has come no closer to its target for this many steps
+    (the env's ``stalled_steps()``: standing still or going back and forth) takes a sample
+    of ``softmax(scores)`` instead of the argmax; a deterministic policy can otherwise stay
+    in a gridlock or a livelock to the end of the episode. The
     Gumbel noise is counter-based (:func:`~agvmarl.sim.episodes.policy_uniform` of ``seed``
     and each environment's seed, episode and step), so environment b's episode does not
     depend on the batch it plays in. 0 (the default) keeps every decision greedy.
@@ -94,7 +95,7 @@ class LearnedPolicy:
         ):
             raise ConfigError(
                 f"unstick_after={self.unstick_after} needs an environment that reports how "
-                "long each agent has stood still (stalled_steps()) and counts its seeds, "
+                "long each agent has made no progress (stalled_steps()) and counts its seeds, "
                 f"episodes and steps (seeds, episode, t); {type(env).__name__} does not "
                 "(set eval_unstick_after=0)"
             )

@@ -223,7 +223,10 @@ class WarehouseBatch:
         # Each AGV's place in the step's drawn order, before an order that follows intents
         # re-sorts it (self.rank is the order in effect).
         self.drawn_rank = self.rank
-        self._stalled = np.zeros((B, N), dtype=np.int64)  # steps since each AGV last moved
+        # Steps since each AGV last came closer to its target than ever before on its leg,
+        # and that closest distance (stalled_steps()).
+        self._stalled = np.zeros((B, N), dtype=np.int64)
+        self._closest = np.zeros((B, N), dtype=np.float32)
         self.t = np.zeros(B, dtype=np.int64)
         self.episode = np.zeros(B, dtype=np.int64)
         self.seeds = np.zeros(B, dtype=np.uint64)
@@ -295,6 +298,7 @@ class WarehouseBatch:
             "leg_optimal": self.metrics.leg_optimal.copy(),
             "seeded": bool(getattr(self, "_seeded", False)),
             "stalled": self._stalled.copy(),
+            "closest": self._closest.copy(),
         }
 
     def load_state_dict(self, d: Mapping[str, Any]) -> None:
@@ -335,16 +339,21 @@ class WarehouseBatch:
                 )
         # (A state dict from before exploration was counter-based also has "explore_rng", a
         # generator's state: nothing uses it now.)
-        # A state dict from before stalled_steps() existed has no "stalled": zeros then.
-        stalled = d.get("stalled")
-        if stalled is not None and not (
-            isinstance(stalled, np.ndarray)
-            and (stalled.shape, stalled.dtype) == (self._stalled.shape, self._stalled.dtype)
+        # A state dict from before stalled_steps() existed has no "stalled" (zeros then), and
+        # one from before it counted progress has no "closest" (the distance now then).
+        stalled, closest = d.get("stalled"), d.get("closest")
+        for name, saved_array, mine in (
+            ("stalled", stalled, self._stalled),
+            ("closest", closest, self._closest),
         ):
-            raise ValueError(
-                f"the saved warehouse's stalled is not a {self._stalled.dtype} array of shape "
-                f"{self._stalled.shape}"
-            )
+            if saved_array is not None and not (
+                isinstance(saved_array, np.ndarray)
+                and (saved_array.shape, saved_array.dtype) == (mine.shape, mine.dtype)
+            ):
+                raise ValueError(
+                    f"the saved warehouse's {name} is not a {mine.dtype} array of shape "
+                    f"{mine.shape}"
+                )
         for name, array in own.items():
             array[...] = saved[name]
         self._seeded = bool(d["seeded"])
@@ -356,6 +365,7 @@ class WarehouseBatch:
         self._occ_set = np.zeros(0, dtype=np.int64)
         self.observer.reset(self)  # its incremental planes follow from positions and shelves
         self._refresh_distances()
+        self._closest[...] = self._distance_now() if closest is None else closest
         self._chosen = None
         self._version += 1
         self._moves_cache = None
@@ -440,6 +450,7 @@ class WarehouseBatch:
         if self.config.idle == "return":
             tasks.send_idle_home(self)
         self._refresh_distances()
+        self._closest[...] = self._distance_now()
         self._draw_order()
 
     # ------------------------------------------------------------------ masks
@@ -614,8 +625,6 @@ class WarehouseBatch:
         old_shelf_under = self.shelf.reshape(-1)[final + self._env_offset]
         status_before = self.status.copy()
         moved = final != old_pos
-        # Only an AGV with a target waits (a picking or task-less AGV stands by design).
-        self._stalled = np.where(moved | ~had_target, 0, self._stalled + 1)
         move_dir = MOVE_DIR[self.heading, actions]
         self.heading = np.where(moved, move_dir, self.heading)
         self.pos = final
@@ -631,6 +640,12 @@ class WarehouseBatch:
         # 3. Rewards (SPEC §6 by default; the reward option).
         arrived = had_target & (final == self.target)
         after = distances.now(final)
+        # Progress: an AGV is stalled while it is no closer to its target than it has been on
+        # this leg, whether it stands still or goes back and forth (a livelock). Only an AGV
+        # with a target counts (a picking or task-less AGV stands by design).
+        closer = after < self._closest
+        self._stalled = np.where(closer | ~had_target, 0, self._stalled + 1)
+        np.minimum(self._closest, after, out=self._closest)
         rewards, global_reward_exact = self.reward(
             Move(had_target, arrived, before, after, status_before)
         )
@@ -638,11 +653,16 @@ class WarehouseBatch:
 
         # 4. Task cycle (SPEC §2).
         self.metrics.add_step(global_reward_exact, status_before == WAITING, overridden, collisions)
+        leg_before = self.target.copy()
         tasks.advance(self, status_before, arrived, self.config.pick_steps)
         tasks.assign(self)
         if self.config.idle == "return":
             tasks.send_idle_home(self)
         self._refresh_distances()
+        new_leg = (self.target != leg_before) | (self.status != status_before)
+        if new_leg.any():  # a new leg starts from where the AGV stands
+            self._closest = np.where(new_leg, self._distance_now(), self._closest)
+            self._stalled[new_leg] = 0
         self._draw_order()
         truncated = self.t >= self.config.max_steps
         return StepResult(rewards, global_reward, overridden, np.zeros(B, dtype=bool), truncated)
@@ -653,6 +673,11 @@ class WarehouseBatch:
             jit.count_visits(self.visits, self.pos)
         else:
             np.add.at(self.visits.reshape(-1), (self.pos + self._env_offset).ravel(), 1)
+
+    def _distance_now(self) -> np.ndarray:
+        """``(B, N)`` float32 distance of each AGV to its target in the reward's measure
+        (normalised, as the reward sees it)."""
+        return np.asarray(self.distances[self.reward.distance].now(self.pos), dtype=np.float32)
 
     def _refresh_distances(self) -> None:
         for table in self.distances.values():
@@ -696,8 +721,11 @@ class WarehouseBatch:
         self.rank = np.argsort(self.order, axis=1)
 
     def stalled_steps(self) -> np.ndarray:
-        """``(B, N)`` steps each AGV has stood still while it had a target (0 after a move,
-        at reset, and while it has no target: waiting for a task or picking).
+        """``(B, N)`` steps since each AGV last came closer to its target than it had been
+        on its current leg: standing still counts, and so does going back and forth (a
+        livelock). 0 at reset, when a leg starts, after a step that gets closer than ever, and
+        while the AGV has no target (waiting for a task or picking). Distances are the reward
+        option's measure.
 
         Read-only; what a controller needs to notice that it is stuck (e.g. the learners'
         ``eval_unstick_after``)."""

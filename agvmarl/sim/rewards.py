@@ -97,9 +97,32 @@ class DeliveryBonus(Progress):
         return shared(self.signs(move) + n * delivered)
 
 
+class Waste(Reward):
+    """Minus the steps an AGV wastes, by the shortest-path distance: 0 for a step closer to
+    its target (arriving included), -1/N for standing still with a target, -2/N for a step
+    away from it (which a step back must undo), 0 without a target; the global reward is
+    the sum over AGVs.
+
+    A leg's undiscounted return is then minus its excess over the shortest path,
+    ``-(stops + 2 * steps away) / N``, the waste of ``benchmarks/step_budget.py``: stepping
+    away and back costs what waiting two steps costs. SPEC §6's reward charges a step away
+    no more than a stop and repays the step back, which makes dithering in front of an
+    occupied station cheaper than waiting there (docs/results/README.md, "Waste reward").
+    One step changes the shortest-path distance by -1, 0 (standing) or +1.
+    """
+
+    distance = "shortest"
+
+    def __call__(self, move: Move) -> tuple[np.ndarray, np.ndarray]:
+        closer = move.arrived | (move.after < move.before)
+        away = move.after > move.before
+        return shared(np.where(move.had_target & ~closer, np.where(away, -2, -1), 0))
+
+
 # The ``reward`` option: name -> reward function.
 REWARDS: dict[str, Reward] = {
     "paper": Progress(),
     "shortest": ShortestProgress(),
     "delivery": DeliveryBonus(),
+    "waste": Waste(),
 }

@@ -51,7 +51,6 @@ def _play(policy: LearnedPolicy, env, steps: int) -> int:  # type: ignore[no-unt
         actions, _ = policy.act(env)
         env.step(actions)
         moves += int((env.pos != before).sum())
-        assert (env.stalled_steps()[env.pos != before] == 0).all()
     return moves
 
 

@@ -205,6 +205,24 @@ def test_shortest_reward_measures_closer_along_shortest_paths() -> None:
     assert differs, "on small, shortest-path and Manhattan progress disagree somewhere"
 
 
+def test_waste_reward_charges_a_stop_one_step_and_a_step_away_two() -> None:
+    seen = set()
+    for env, w, before in _same_trajectory(150, reward="waste"):
+        N = env.n_agents
+        for b in range(2):
+            for n in range(N):
+                target = int(before["target"][b, n])
+                if target < 0:
+                    assert w.rewards[b, n] == 0.0
+                    continue
+                d = env.shortest_distances(target, bool(before["loaded"][b, n]))
+                old, new = int(before["pos"][b, n]), int(env.pos[b, n])
+                wasted = 0 if new == target or d[new] < d[old] else 1 if new == old else 2
+                seen.add(wasted)
+                assert w.rewards[b, n] == np.float32(-wasted / N)
+    assert seen == {0, 1, 2}
+
+
 @pytest.mark.parametrize("name", ["paper", "shortest"])
 def test_observation_distance_channel_at_the_agents_cell(name: str) -> None:
     env = WarehouseBatch("small", num_envs=2, observation=name, max_steps=80)

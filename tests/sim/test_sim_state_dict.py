@@ -116,10 +116,19 @@ def test_stalled_steps_survive_a_state_dict_and_old_dicts_load() -> None:
     other = WarehouseBatch("small", num_envs=2)
     other.load_state_dict(saved)
     np.testing.assert_array_equal(other.stalled_steps(), env.stalled_steps())
-    old = {k: v for k, v in saved.items() if k != "stalled"}  # a dict from before it existed
+    # A dict from before stalled_steps() counted progress: the closest distance is the
+    # present one, so the next stop counts 1 more.
+    before_progress = {k: v for k, v in saved.items() if k != "closest"}
+    other.load_state_dict(before_progress)
+    np.testing.assert_array_equal(other.stalled_steps(), env.stalled_steps())
+    other.step(np.zeros((2, env.n_agents), dtype=np.int64))
+    assert (other.stalled_steps() == 7).all()
+    old = {k: v for k, v in saved.items() if k not in ("stalled", "closest")}  # before both
     other.load_state_dict(old)
     assert (other.stalled_steps() == 0).all()
     with pytest.raises(ValueError, match="stalled"):
         other.load_state_dict({**saved, "stalled": np.zeros((3, 3), dtype=np.int64)})
+    with pytest.raises(ValueError, match="closest is not a float32"):
+        other.load_state_dict({**saved, "closest": np.zeros((2, env.n_agents), dtype=np.int64)})
     with pytest.raises(ValueError):
         env.stalled_steps()[0, 0] = 1  # read-only
