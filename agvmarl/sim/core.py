@@ -327,8 +327,16 @@ class WarehouseBatch:
         }
         if set(saved) != set(own):
             raise ValueError(f"the saved warehouse state has the arrays {sorted(saved)}")
-        for name, array in own.items():  # all checked before anything changes
-            value = saved[name]
+        # (A state dict from before exploration was counter-based also has "explore_rng", a
+        # generator's state: nothing uses it now.)
+        # A state dict from before stalled_steps() existed has no "stalled" (zeros then), and
+        # one from before it counted progress has no "closest" (the distance now then).
+        stalled, closest = d.get("stalled"), d.get("closest")
+        optional = {"stalled": (stalled, self._stalled), "closest": (closest, self._closest)}
+        checked = {name: (saved[name], array) for name, array in own.items()}
+        for name, (value, array) in {**checked, **optional}.items():  # before any change
+            if name in optional and value is None:
+                continue
             if not isinstance(value, np.ndarray) or (value.shape, value.dtype) != (
                 array.shape,
                 array.dtype,
@@ -336,23 +344,6 @@ class WarehouseBatch:
                 raise ValueError(
                     f"the saved warehouse's {name} is not a {array.dtype} array of shape "
                     f"{array.shape}"
-                )
-        # (A state dict from before exploration was counter-based also has "explore_rng", a
-        # generator's state: nothing uses it now.)
-        # A state dict from before stalled_steps() existed has no "stalled" (zeros then), and
-        # one from before it counted progress has no "closest" (the distance now then).
-        stalled, closest = d.get("stalled"), d.get("closest")
-        for name, saved_array, mine in (
-            ("stalled", stalled, self._stalled),
-            ("closest", closest, self._closest),
-        ):
-            if saved_array is not None and not (
-                isinstance(saved_array, np.ndarray)
-                and (saved_array.shape, saved_array.dtype) == (mine.shape, mine.dtype)
-            ):
-                raise ValueError(
-                    f"the saved warehouse's {name} is not a {mine.dtype} array of shape "
-                    f"{mine.shape}"
                 )
         for name, array in own.items():
             array[...] = saved[name]
