@@ -2,6 +2,10 @@
 # (env.agent_order=leaders-oldest, docs/simulator.md "Commit orders"): an AGV that means to
 # enter another AGV's cell commits after it, as the planners order their own moves. Record
 # the demos with the same warehouse: agvmarl dagger --algo dagger-ppo-leaders ...
+# At test time an AGV that has come no closer to its target for 2 steps samples from its
+# policy (eval_unstick_after: a greedy policy can otherwise stay locked up, as the planners
+# would without their rescue).
+eval_unstick_after: 2
 family: bc-ppo
 mixer: none
 central_critic: true
