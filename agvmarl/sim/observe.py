@@ -429,6 +429,23 @@ class PriorityView(NeighbourView):
         return out
 
 
+class LoadView(NeighbourView):
+    """:class:`RelativeView` plus what the other AGVs in view carry and do: channel 2 is 1
+    on the cells of AGVs that carry a shelf (a loaded AGV cannot pass under shelves, so it
+    keeps to the aisles), channel 3 on the cells of AGVs that pick at a station (they stand
+    there for up to ``pick_steps`` more steps, the AGV behind waits or goes round).
+
+    What a planner reads from the state and a view of free cells leaves out: whether the
+    AGV in the way will stay. Pairwise over the AGVs of an env, like :class:`NeighbourView`.
+    """
+
+    def __call__(self, env: WarehouseState, out: np.ndarray | None = None) -> np.ndarray:
+        out = self._relative_planes(env, out)
+        self._paint_others(env, out, 2, env.pos, env.loaded[:, None, :])
+        self._paint_others(env, out, 3, env.pos, (env.status == PICKING)[:, None, :])
+        return out
+
+
 # The ``observation`` option: name -> builder class.
 OBSERVATIONS: dict[str, type[Observation]] = {
     "paper": LocalView,
@@ -436,6 +453,7 @@ OBSERVATIONS: dict[str, type[Observation]] = {
     "relative": RelativeView,
     "neighbours": NeighbourView,
     "priority": PriorityView,
+    "loads": LoadView,
 }
 
 

@@ -1,10 +1,11 @@
-"""The ``neighbours`` and ``priority`` observations: their extra channels against literal
-per-AGV references."""
+"""The ``neighbours``, ``priority`` and ``loads`` observations: their extra channels against
+literal per-AGV references."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from agvmarl.planners import make_planner
 from agvmarl.sim.core import WarehouseBatch
 from agvmarl.sim.tasks import PICKING, TO_PSE, TO_SHELF, TO_STORAGE
 
@@ -135,3 +136,31 @@ def test_priority_channels_match_the_literal_reference() -> None:
         actions, _ = batch.choose(rng.random((3, batch.n_agents, 5)), return_masks=False)
         batch.step(actions)
     assert min(seen) > 100  # both channels were exercised
+
+
+def test_load_channels_match_the_literal_reference() -> None:
+    batch = WarehouseBatch("small", num_envs=3, observation="loads", pick_steps=3)
+    batch.reset(seed=2)
+    planner = make_planner("pibt")  # it delivers, so AGVs pick and carry shelves in view
+    planner.reset(batch)
+    B, N = batch.pos.shape
+    v = batch.obs_shape[-1]
+    seen = [0, 0]
+    for _ in range(150):
+        obs = batch.observations()
+        ref = np.zeros((B, N, 2, v, v), dtype=np.float32)
+        for b in range(B):
+            for i in range(N):
+                for j in range(N):
+                    if j == i:
+                        continue
+                    cell = int(batch.pos[b, j])
+                    if batch.loaded[b, j]:
+                        _mark(batch, ref[b, i, 0], b, i, cell)
+                    if batch.status[b, j] == PICKING:
+                        _mark(batch, ref[b, i, 1], b, i, cell)
+        np.testing.assert_array_equal(obs[:, :, 2:], ref)
+        seen[0] += int(obs[:, :, 2].sum())
+        seen[1] += int(obs[:, :, 3].sum())
+        batch.step(*planner.act(batch))
+    assert seen[0] > 100 and seen[1] > 20  # both channels were exercised
