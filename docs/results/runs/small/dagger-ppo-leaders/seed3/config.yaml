@@ -47,7 +47,7 @@ replay_float_bits: 7
 total_steps: 2000
 eval_every: 10
 eval_episodes: 5
-eval_unstick_after: 0
+eval_unstick_after: 2
 eval_batch: 1
 log_every: 1
 checkpoint_every: 500
