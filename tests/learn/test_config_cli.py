@@ -36,7 +36,7 @@ def test_presets_are_data() -> None:
     algos, runs = preset_names()
     q_family = {"iql", "vdn", "vdn-local", "qmix", "qmix-local"}
     ppo = {"ippo", "mappo", "mappo-local", "mappo-local-relative", "bc-ppo", "dagger-ppo"}
-    ppo |= {"dagger-ppo-leaders"}
+    ppo |= {"dagger-ppo-leaders", "dagger-ppo-loads"}
     assert set(algos) == q_family | ppo
     assert {"quick", "paper"} <= set(runs)
     for name in q_family:
@@ -45,6 +45,11 @@ def test_presets_are_data() -> None:
         assert algo_preset(name)["family"] in ("ppo", "bc-ppo")
     relative = resolve_config("mappo-local-relative")
     assert relative.env == {"observation": "relative"} and relative.w_local == 1.0
+    loads = algo_preset("dagger-ppo-loads")
+    assert loads["env"] == {"observation": "loads", "agent_order": "leaders-oldest"}
+    assert (
+        loads["eval_unstick_after"] == 2 == algo_preset("dagger-ppo-leaders")["eval_unstick_after"]
+    )
     presets_dir = Path(__file__).parents[2] / "agvmarl" / "presets"
     data = yaml.safe_load((presets_dir / "iql.yaml").read_text())
     assert data == {"mixer": "none", "w_global": 0.0, "w_local": 1.0}
