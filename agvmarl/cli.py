@@ -7,6 +7,7 @@ import importlib
 import os
 import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 # Only light imports here: the layers' modules (numpy, torch) load in build_parser, while
@@ -110,15 +111,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     # A stop (Ctrl-C, a sweep's SIGINT) that lands while numpy or torch are still importing
     # surfaces as a traceback from inside them, or even as an ImportError. Hold stop signals
     # until the parser is built; one that came meanwhile is then taken below, like any other.
+    # The mask holds them for this thread only: the kernel hands a process's signal to any
+    # thread that does not block it (one an imported library started), and Python then runs
+    # the handler here at once. So the handlers only note the signal while the parser is
+    # built, and it is raised again afterwards.
     held = hasattr(signal, "pthread_sigmask")
+    in_main = threading.current_thread() is threading.main_thread()
+    noted: list[int] = []
     if held:
         old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    if in_main:
+        old_handlers = {
+            sig: signal.signal(sig, lambda n, _f: noted.append(n)) for sig in _STOP_SIGNALS
+        }
     try:
         try:
             parser = build_parser()
         finally:
+            if in_main:
+                for sig, handler in old_handlers.items():
+                    signal.signal(sig, handler)
             if held:
                 signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+        if noted:  # as if it came now: SIGINT raises KeyboardInterrupt, SIGTERM ends us
+            signal.raise_signal(noted[0])
         args = parser.parse_args(argv)
         return int(args.func(args) or 0)
     except AgvmarlError as exc:

@@ -126,6 +126,48 @@ def test_seed_lists_stay_within_what_runs_accept():
 
 
 @pytest.mark.skipif(not hasattr(__import__("signal"), "pthread_sigmask"), reason="POSIX only")
+def test_a_stop_taken_by_another_thread_during_start_up_is_an_ordinary_interrupt(
+    monkeypatch, capsys
+):
+    # The kernel gives a process's SIGINT to a thread that does not block it (one a library
+    # started at import); Python then runs the handler in the main thread at once, inside
+    # whatever is importing. A library that wraps what it catches must not see it.
+    import os
+    import signal
+    import threading
+    import time
+
+    import agvmarl.cli
+
+    real = agvmarl.cli.build_parser
+    go, sent = threading.Event(), threading.Event()
+
+    def other_thread() -> None:  # started before main() blocks the signal: it does not
+        go.wait()
+        os.kill(os.getpid(), signal.SIGINT)
+        sent.set()
+
+    def a_library_that_wraps_errors():
+        try:
+            go.set()
+            sent.wait()
+            time.sleep(0.05)
+            sum(range(10_000))  # the interpreter runs pending handlers by now
+        except BaseException as exc:
+            raise ImportError("a wrapped import error") from exc
+        return real()
+
+    helper = threading.Thread(target=other_thread)
+    helper.start()
+    monkeypatch.setattr(agvmarl.cli, "build_parser", a_library_that_wraps_errors)
+    try:
+        assert agvmarl.cli.main(["layout", "show", "small"]) == 130
+    finally:
+        helper.join()
+    assert "agvmarl: interrupted" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not hasattr(__import__("signal"), "pthread_sigmask"), reason="POSIX only")
 def test_a_stop_during_start_up_is_an_ordinary_interrupt(monkeypatch, capsys):
     # A sweep's SIGINT can reach a run while numpy or torch are still importing; it must
     # end the run like any Ctrl-C ("agvmarl: interrupted", 130), not as a traceback.
