@@ -125,9 +125,21 @@ def test_seed_lists_stay_within_what_runs_accept():
         parse_seeds("0-3000000000")
 
 
+@pytest.fixture
+def ctrl_c_raises():
+    """SIGINT raises KeyboardInterrupt in this test, as in a terminal. A suite started as a
+    background job (``cmd &`` in a script) inherits SIGINT ignored, and then a stop sent to
+    the process does nothing at all."""
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 @pytest.mark.skipif(not hasattr(__import__("signal"), "pthread_sigmask"), reason="POSIX only")
 def test_a_stop_taken_by_another_thread_during_start_up_is_an_ordinary_interrupt(
-    monkeypatch, capsys
+    monkeypatch, capsys, ctrl_c_raises
 ):
     # The kernel gives a process's SIGINT to a thread that does not block it (one a library
     # started at import); Python then runs the handler in the main thread at once, inside
@@ -168,7 +180,7 @@ def test_a_stop_taken_by_another_thread_during_start_up_is_an_ordinary_interrupt
 
 
 @pytest.mark.skipif(not hasattr(__import__("signal"), "pthread_sigmask"), reason="POSIX only")
-def test_a_stop_during_start_up_is_an_ordinary_interrupt(monkeypatch, capsys):
+def test_a_stop_during_start_up_is_an_ordinary_interrupt(monkeypatch, capsys, ctrl_c_raises):
     # A sweep's SIGINT can reach a run while numpy or torch are still importing; it must
     # end the run like any Ctrl-C ("agvmarl: interrupted", 130), not as a traceback.
     import os
