@@ -107,7 +107,7 @@ class Waste(Reward):
     ``-(stops + 2 * steps away) / N``, the waste of ``benchmarks/step_budget.py``: stepping
     away and back costs what waiting two steps costs. SPEC §6's reward charges a step away
     no more than a stop and repays the step back, which makes dithering in front of an
-    occupied station cheaper than waiting there (docs/results/README.md, "Waste reward").
+    occupied station cheaper than waiting there (docs/results/README.md, "Where `small`'s gap").
     One step changes the shortest-path distance by -1, 0 (standing) or +1.
     """
 
